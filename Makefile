@@ -1,0 +1,39 @@
+# Two commands: `make run` and `make test`. Both create .venv on first use.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+CONFIG ?= configs/default.toml
+
+.PHONY: run test lint typecheck unit bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+# torch first: a bare torch requirement would pull a multi-GB CUDA build; 2.13.0 is the CPU wheel on disk.
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/missiond run $(CONFIG)
+
+lint: $(STAMP)
+	$(BIN)/ruff check missiond tests benchmarks
+	$(BIN)/ruff format --check missiond tests benchmarks
+	$(BIN)/mypy
+	$(BIN)/hadolint docker/Dockerfile
+
+unit: $(STAMP)
+	$(BIN)/pytest
+
+test: lint unit
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_gp.py
+	$(BIN)/python benchmarks/bench_planning.py
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis

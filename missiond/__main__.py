@@ -1,0 +1,5 @@
+import sys
+
+from missiond.cli import main
+
+sys.exit(main())

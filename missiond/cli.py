@@ -1,0 +1,120 @@
+"""The `missiond` command: `run`, `sitl`, `map`, `status`, `bench`.
+
+Configuration errors print one line naming the key and exit 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from missiond import __version__
+from missiond.config import ConfigError, MissionConfig, load_config
+from missiond.logs import configure_logging
+
+log = logging.getLogger("missiond.cli")
+
+EXIT_USAGE = 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    try:
+        return handler(args)
+    except ConfigError as exc:
+        print(f"missiond: config error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="missiond", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="version", version=f"missiond {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    common = _common_options()
+
+    run = commands.add_parser("run", parents=[common], help="run a mission from a config file")
+    run.add_argument("config", type=Path, help="mission config (TOML), e.g. configs/default.toml")
+    _add_clock(run)
+    run.set_defaults(handler=cmd_run)
+
+    sitl = commands.add_parser("sitl", parents=[common], help="run the simulated USV (MAVLink over UDP)")
+    sitl.add_argument("config", type=Path, nargs="?", help="config whose [sitl], [vessel], [field] to use")
+    sitl.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="where to send MAVLink (udpout:HOST:PORT)")
+    _add_clock(sitl)
+    sitl.set_defaults(handler=cmd_sitl)
+
+    for name, text in [("map", "fetch the live map over zenoh"), ("status", "show a running daemon's status")]:
+        sub = commands.add_parser(name, parents=[common], help=text)
+        sub.add_argument("config", type=Path, nargs="?", help="config whose [zenoh] and [mission] to use")
+        sub.set_defaults(handler=_not_built(name, "the zenoh bus lands with the daemon issue"))
+
+    bench = commands.add_parser("bench", parents=[common], help="reproduce the paper's tables")
+    bench.add_argument("config", type=Path, nargs="?")
+    _add_clock(bench)
+    bench.set_defaults(handler=_not_built("bench", "the paper benchmark lands with its own issue"))
+    return parser
+
+
+def _common_options() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set planner.epsilon=0.2 (repeatable)",
+    )
+    common.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], default=None)
+    common.add_argument("--log-format", choices=["text", "json"], default=None)
+    return common
+
+
+def _add_clock(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--clock", default=None, metavar="MODE", help="realtime, scaled:N or lockstep")
+
+
+def load_from_args(args: argparse.Namespace) -> MissionConfig:
+    """The config named by the arguments, with `--set` and `--clock` applied last, and logging set up."""
+    overrides = list(args.overrides)
+    if getattr(args, "clock", None):
+        overrides.append(f'clock.mode="{args.clock}"')
+    config = load_config(args.config, overrides)
+    configure_logging(args.log_level or config.logging.level, args.log_format or config.logging.format)
+    return config
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    config = load_from_args(args)
+    from missiond.mission import run_mission
+
+    return asyncio.run(run_mission(config))
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    config = load_from_args(args)
+    from missiond.vehicle.sitl.command import serve
+
+    return asyncio.run(serve(config, args.mavlink))
+
+
+def _not_built(name: str, why: str) -> Callable[[argparse.Namespace], int]:
+    def handler(args: argparse.Namespace) -> int:
+        load_from_args(args)
+        print(f"missiond {name}: not built yet ({why})", file=sys.stderr)
+        return EXIT_USAGE
+
+    return handler
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -48,3 +48,7 @@ def _allowed(item: dataclasses.Field[Any]) -> str:
         return ""
     left = "(" if item.metadata.get("min_exclusive") else "["
     return f"{left}{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+
+
+if __name__ == "__main__":
+    print(reference_markdown(), end="")

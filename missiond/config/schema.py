@@ -59,6 +59,7 @@ class ZenohSection:
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = field(default_factory=list)
     key_prefix: str = "missiond"
+    config_file: str = ""
 
     def __post_init__(self) -> None:
         for endpoint in [*self.listen, *self.connect]:

@@ -55,14 +55,15 @@ class RasterField:
 
         with tifffile.TiffFile(Path(path)) as tif:
             page = tif.pages[0]
-            raw = page.asarray().astype(np.float64)
+            stored = page.asarray()
+            raw = stored.astype(np.float64)
             tags = {tag.name: tag.value for tag in page.tags.values()}
         scale = tags.get("ModelPixelScaleTag", (1.0, 1.0, 0.0))
         nodata = tags.get("GDAL_NODATA")
         if nodata is not None:
             raw[raw == float(str(nodata).strip("\x00"))] = np.nan
-        # Int16 centimetres in the Swan survey; the GDAL metadata names the scale when present.
-        if raw.dtype.kind in "iu" or np.nanmax(np.abs(raw)) > 1000.0:
+        # Integer rasters of this survey family store centimetres (the Swan data: Int16 cm).
+        if stored.dtype.kind in "iu":
             raw = raw / 100.0
         z = raw[::-1, :]  # file rows run north to south; ours run south to north
         x_m = np.arange(z.shape[1], dtype=np.float64) * float(scale[0])

@@ -1,0 +1,33 @@
+"""What a planner needs from the map (`Belief`) and what every planner offers (`Planner`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.planning.path import Path
+
+
+@runtime_checkable
+class Belief(Protocol):
+    """Anything with a posterior: `predict(xs (n, 2)) -> (mean (n,), var (n,))`.
+
+    Every `missiond.gp` model is one. Arrays may be numpy arrays or torch tensors; the planners convert.
+    """
+
+    def predict(self, xs: NDArray[np.float64]) -> tuple[Any, Any]: ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A planner: `plan(start, belief, budget_m) -> Path`, starting at `start`, at most `budget_m` long.
+
+    A zero (or negative) remaining budget gives an empty path (just the start) with `info.reason` set.
+    """
+
+    def plan(self, start: Sequence[float], belief: Belief, budget_m: float) -> Path: ...
+
+    def reset(self) -> None: ...

@@ -1,0 +1,70 @@
+"""The `missiond` command as a user runs it: a real process, its exit code and its one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from missiond import __version__
+
+
+def _missiond(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "missiond", *args], capture_output=True, text=True, timeout=60, cwd=cwd
+    )
+
+
+def test_cli_version() -> None:
+    """--version prints the package version."""
+    result = _missiond("--version")
+    assert result.returncode == 0
+    assert __version__ in result.stdout
+
+
+@pytest.mark.parametrize("command", ["run", "sitl", "map", "status", "bench"])
+def test_cli_every_subcommand_has_help(command: str) -> None:
+    """Each subcommand answers --help."""
+    result = _missiond(command, "--help")
+    assert result.returncode == 0
+    assert "--set" in result.stdout
+
+
+def test_cli_missing_config_exits_2(tmp_path: Path) -> None:
+    """A config path that does not exist: exit 2, one line naming it, no traceback."""
+    result = _missiond("run", str(tmp_path / "does-not-exist.toml"))
+    assert result.returncode == 2
+    assert "does-not-exist.toml: no such config file" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [("[mission]\nspeed = 3\n", "mission.speed: unknown key"), ("[planner]\nepsilon = 1.7\n", "planner.epsilon")],
+)
+def test_cli_bad_config_exits_2(tmp_path: Path, text: str, message: str) -> None:
+    """An unknown key or an out-of-range value: exit 2 with a one-line message naming it."""
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    result = _missiond("run", str(path))
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_cli_set_is_validated(tmp_path: Path) -> None:
+    """--set values go through the same validation as the file."""
+    result = _missiond("status", "--set", "planner.epsilon=1.7")
+    assert result.returncode == 2
+    assert "planner.epsilon: 1.7 is not in [0, 1]" in result.stderr
+
+
+@pytest.mark.parametrize("command", ["map", "status", "bench"])
+def test_cli_unbuilt_subcommands_say_so(command: str) -> None:
+    """Subcommands whose issue has not landed say so and exit 2 instead of pretending."""
+    result = _missiond(command)
+    assert result.returncode == 2
+    assert "not built yet" in result.stderr

@@ -1,0 +1,94 @@
+"""Configuration: defaults, files, overrides, and the errors users see."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from missiond.config import ConfigError, MissionConfig, load_config, reference_markdown
+from missiond.config.loader import parse_value
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "mission.toml"
+    path.write_text(text)
+    return path
+
+
+def test_config_empty_file_is_the_default(tmp_path: Path) -> None:
+    """An empty file gives exactly the embedded defaults."""
+    assert load_config(_write(tmp_path, ""), environ={}) == MissionConfig()
+
+
+def test_config_shipped_configs_load(repo_root: Path) -> None:
+    """Every TOML file in configs/ validates."""
+    paths = sorted((repo_root / "configs").glob("*.toml"))
+    assert {p.name for p in paths} >= {"default.toml", "synthetic.toml", "swan.toml", "ardupilot.toml"}
+    for path in paths:
+        assert isinstance(load_config(path, environ={}), MissionConfig)
+
+
+def test_config_default_toml_spells_out_the_defaults(repo_root: Path) -> None:
+    """configs/default.toml is the embedded default mission, key for key."""
+    assert load_config(repo_root / "configs" / "default.toml", environ={}) == MissionConfig()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[planner]\nepsilon = 1.7\n", "planner.epsilon: 1.7 is not in [0, 1]"),
+        ("[planner]\nfoo = 1\n", "planner.foo: unknown key"),
+        ("[plannr]\n", "plannr: unknown key"),
+        ('[planner]\nn_max = "many"\n', "planner.n_max: expected int, got str 'many'"),
+        ("[gp]\nlengthscale_m = [1.0]\n", "gp.lengthscale_m: expected 2 values, got 1"),
+        ('[clock]\nmode = "fast"\n', "clock.mode: 'fast' is not"),
+        ('[zenoh]\nlisten = ["0.0.0.0"]\n', "zenoh.listen: '0.0.0.0' is not of the form"),
+        ('[field]\nkind = "raster"\n', "field.path: kind 'raster' needs a path"),
+        ("[gp]\nmodel = 3\n", "gp.model: 3 is not one of"),
+        ("[gp]\nnoise_sd = 0.0\n", "gp.noise_sd: 0.0 is not in (0, 1000]"),
+        ("[gp]\nlengthscale_m = [5.0, -1.0]\n", "gp.lengthscale_m[1]: -1.0 is not in (0"),
+        ("[planner\n", "invalid TOML"),
+    ],
+)
+def test_config_rejects_with_key_path(tmp_path: Path, text: str, message: str) -> None:
+    """Bad files raise ConfigError whose one-line message names the key and what is allowed."""
+    with pytest.raises(ConfigError) as caught:
+        load_config(_write(tmp_path, text), environ={})
+    assert message in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_config_missing_file_names_it(tmp_path: Path) -> None:
+    """A missing file is a ConfigError that names the path."""
+    with pytest.raises(ConfigError, match="does-not-exist.toml: no such config file"):
+        load_config(tmp_path / "does-not-exist.toml", environ={})
+
+
+def test_config_overrides_apply_in_order(tmp_path: Path) -> None:
+    """File < environment < --set, each validated like the file."""
+    path = _write(tmp_path, "[planner]\nepsilon = 0.3\nn_max = 50\n")
+    env = {"MISSIOND_PLANNER__EPSILON": "0.4", "MISSIOND_GP__MODEL": "exact", "OTHER": "x"}
+    config = load_config(path, ["planner.epsilon=0.2", 'field.path="other.npz"'], environ=env)
+    assert config.planner.epsilon == 0.2
+    assert config.planner.n_max == 50
+    assert config.gp.model == "exact"
+    assert config.field.path == "other.npz"
+    with pytest.raises(ConfigError, match=r"planner.epsilon: 1.5 is not in \[0, 1\]"):
+        load_config(path, ["planner.epsilon=1.5"], environ={})
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        load_config(path, ["planner.epsilon"], environ={})
+
+
+def test_config_parse_value_reads_toml_literals() -> None:
+    """--set values are TOML literals; bare words fall back to strings."""
+    assert parse_value("0.2") == 0.2
+    assert parse_value("[1, 2]") == [1, 2]
+    assert parse_value("true") is True
+    assert parse_value("scaled:10") == "scaled:10"
+
+
+def test_config_reference_in_readme_is_current(repo_root: Path) -> None:
+    """The README's configuration reference is the one generated from the dataclasses."""
+    readme = (repo_root / "README.md").read_text()
+    assert reference_markdown() in readme, "regenerate: python -m missiond.config.reference > section"

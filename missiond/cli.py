@@ -36,7 +36,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="missiond", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = argparse.ArgumentParser(
+        prog="missiond", description=__doc__.splitlines()[0] if __doc__ else None
+    )
     parser.add_argument("--version", action="version", version=f"missiond {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     common = _common_options()
@@ -48,11 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     sitl = commands.add_parser("sitl", parents=[common], help="run the simulated USV (MAVLink over UDP)")
     sitl.add_argument("config", type=Path, nargs="?", help="config whose [sitl], [vessel], [field] to use")
-    sitl.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="where to send MAVLink (udpout:HOST:PORT)")
+    sitl.add_argument(
+        "--mavlink", default="udpout:127.0.0.1:14550", help="where to send MAVLink (udpout:HOST:PORT)"
+    )
     _add_clock(sitl)
     sitl.set_defaults(handler=cmd_sitl)
 
-    for name, text in [("map", "fetch the live map over zenoh"), ("status", "show a running daemon's status")]:
+    for name, text in [
+        ("map", "fetch the live map over zenoh"),
+        ("status", "show a running daemon's status"),
+    ]:
         sub = commands.add_parser(name, parents=[common], help=text)
         sub.add_argument("config", type=Path, nargs="?", help="config whose [zenoh] and [mission] to use")
         sub.set_defaults(handler=_not_built(name, "the zenoh bus lands with the daemon issue"))
@@ -97,14 +104,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = load_from_args(args)
     from missiond.mission import run_mission
 
-    return asyncio.run(run_mission(config))
+    exit_code: int = asyncio.run(run_mission(config))
+    return exit_code
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
     config = load_from_args(args)
     from missiond.vehicle.sitl.command import serve
 
-    return asyncio.run(serve(config, args.mavlink))
+    exit_code: int = asyncio.run(serve(config, args.mavlink))
+    return exit_code
 
 
 def _not_built(name: str, why: str) -> Callable[[argparse.Namespace], int]:

@@ -43,7 +43,10 @@ def test_cli_missing_config_exits_2(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("[mission]\nspeed = 3\n", "mission.speed: unknown key"), ("[planner]\nepsilon = 1.7\n", "planner.epsilon")],
+    [
+        ("[mission]\nspeed = 3\n", "mission.speed: unknown key"),
+        ("[planner]\nepsilon = 1.7\n", "planner.epsilon"),
+    ],
 )
 def test_cli_bad_config_exits_2(tmp_path: Path, text: str, message: str) -> None:
     """An unknown key or an out-of-range value: exit 2 with a one-line message naming it."""

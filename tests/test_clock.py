@@ -10,7 +10,8 @@ from missiond.clock import ClockSpec, LockstepClock, ScaledClock, make_clock
 
 
 @pytest.mark.parametrize(
-    ("text", "kind", "scale"), [("realtime", "realtime", 1.0), ("scaled:20", "scaled", 20.0), ("lockstep", "lockstep", 1.0)]
+    ("text", "kind", "scale"),
+    [("realtime", "realtime", 1.0), ("scaled:20", "scaled", 20.0), ("lockstep", "lockstep", 1.0)],
 )
 def test_clock_spec_parses_modes(text: str, kind: str, scale: float) -> None:
     """The three clock modes parse, and print back as given."""

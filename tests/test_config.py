@@ -61,7 +61,7 @@ def test_config_rejects_with_key_path(tmp_path: Path, text: str, message: str) -
 
 def test_config_missing_file_names_it(tmp_path: Path) -> None:
     """A missing file is a ConfigError that names the path."""
-    with pytest.raises(ConfigError, match="does-not-exist.toml: no such config file"):
+    with pytest.raises(ConfigError, match=r"does-not-exist\.toml: no such config file"):
         load_config(tmp_path / "does-not-exist.toml", environ={})
 
 

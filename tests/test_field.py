@@ -31,7 +31,7 @@ def test_field_raster_bilinear_is_exact_on_a_plane() -> None:
     land = z.copy()
     land[0, 0] = np.nan
     values = RasterField(x, y, land).sample(np.array([[1.0, 1.0], [5.0, 5.0], [-1.0, 0.0], [np.nan, 1.0]]))
-    assert np.isnan(values[0]) and np.isfinite(values[1]) and np.isnan(values[2]) and np.isnan(values[3])
+    np.testing.assert_array_equal(np.isnan(values), [True, False, True, True])
 
 
 def test_field_swan_npz_and_window(shared_data: Path) -> None:
@@ -41,7 +41,10 @@ def test_field_swan_npz_and_window(shared_data: Path) -> None:
     assert 0.15 < field.land_mask.mean() < 0.25  # README: 81 % valid
     window = field.cropped((500.0, 500.0, 400.0, 400.0))
     x0, y0, width, height = window.bounds_m
-    assert 500.0 <= x0 < 505.0 and 395.0 < width <= 400.0 and 395.0 < height <= 400.0
+    assert 500.0 <= x0 < 505.0
+    assert 500.0 <= y0 < 505.0
+    assert 395.0 < width <= 400.0
+    assert 395.0 < height <= 400.0
     with pytest.raises(ValueError, match="fewer than 2 x 2"):
         field.cropped((5000.0, 0.0, 10.0, 10.0))
 
@@ -51,6 +54,7 @@ def test_field_swan_geotiff_matches_npz(shared_data: Path) -> None:
     field = load_raster(shared_data / "swan-sc2010" / "sc2010-2m.tif", (4000.0, 4000.0, 400.0, 400.0))
     values = field.z[np.isfinite(field.z)]
     assert values.size > 0
-    assert -22.1 <= values.min() and values.max() <= -1.0
+    assert values.min() >= -22.1
+    assert values.max() <= -1.0
     with pytest.raises(ValueError, match="unsupported raster format"):
         load_raster(shared_data / "README.md")

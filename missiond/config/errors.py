@@ -12,7 +12,7 @@ class ConfigError(ValueError):
         super().__init__(f"{key}: {problem}" if key else problem)
 
 
-class InvalidField(ValueError):
+class InvalidFieldError(ValueError):
     """Raised in a config dataclass's `__post_init__`: names the field so the loader can give its path."""
 
     def __init__(self, name: str, problem: str) -> None:

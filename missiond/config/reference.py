@@ -16,12 +16,18 @@ def reference_markdown() -> str:
     for table in dataclasses.fields(MissionConfig):
         section = get_type_hints(MissionConfig)[table.name]
         doc = inspect.getdoc(section) or ""
-        lines += [f"### `[{table.name}]`", "", doc, "", "| key | type | default | allowed |", "|---|---|---|---|"]
+        lines += [
+            f"### `[{table.name}]`",
+            "",
+            doc,
+            "",
+            "| key | type | default | allowed |",
+            "|---|---|---|---|",
+        ]
         hints = get_type_hints(section)
         for item in dataclasses.fields(section):
-            lines.append(
-                f"| `{item.name}` | `{_type_name(hints[item.name])}` | `{_default(item)}` | {_allowed(item)} |"
-            )
+            kind = _type_name(hints[item.name])
+            lines.append(f"| `{item.name}` | `{kind}` | `{_default(item)}` | {_allowed(item)} |")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
 

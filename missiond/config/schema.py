@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from missiond.clock import ClockSpec
-from missiond.config.errors import InvalidField
+from missiond.config.errors import InvalidFieldError
 from missiond.config.validate import ranged
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[^:/\s]+:\d{1,5}$")
@@ -31,7 +31,9 @@ class MissionSection:
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", self.vehicle_id):
-            raise InvalidField("vehicle_id", f"{self.vehicle_id!r} must be 1-32 of [A-Za-z0-9_-] (it names zenoh keys)")
+            raise InvalidFieldError(
+                "vehicle_id", f"{self.vehicle_id!r} must be 1-32 of [A-Za-z0-9_-] (it names zenoh keys)"
+            )
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,7 @@ class ClockSection:
         try:
             ClockSpec.parse(self.mode)
         except ValueError as exc:
-            raise InvalidField("mode", str(exc)) from exc
+            raise InvalidFieldError("mode", str(exc)) from exc
 
     @property
     def spec(self) -> ClockSpec:
@@ -64,9 +66,12 @@ class ZenohSection:
     def __post_init__(self) -> None:
         for endpoint in [*self.listen, *self.connect]:
             if not _ENDPOINT.match(endpoint):
-                raise InvalidField("listen" if endpoint in self.listen else "connect", f"{endpoint!r} is not of the form tcp/HOST:PORT")
+                raise InvalidFieldError(
+                    "listen" if endpoint in self.listen else "connect",
+                    f"{endpoint!r} is not of the form tcp/HOST:PORT",
+                )
         if self.mode == "client" and not self.connect:
-            raise InvalidField("connect", "client mode needs at least one connect endpoint (a router)")
+            raise InvalidFieldError("connect", "client mode needs at least one connect endpoint (a router)")
 
 
 @dataclass(frozen=True)
@@ -81,9 +86,11 @@ class FieldSection:
 
     def __post_init__(self) -> None:
         if self.kind == "raster" and not self.path:
-            raise InvalidField("path", "kind 'raster' needs a path to an .npz or GeoTIFF")
+            raise InvalidFieldError("path", "kind 'raster' needs a path to an .npz or GeoTIFF")
         if self.window_m and (len(self.window_m) != 4 or self.window_m[2] <= 0 or self.window_m[3] <= 0):
-            raise InvalidField("window_m", f"{list(self.window_m)} must be [x0, y0, width, height] with width, height > 0")
+            raise InvalidFieldError(
+                "window_m", f"{list(self.window_m)} must be [x0, y0, width, height] with width, height > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -102,10 +109,12 @@ class WorkspaceSection:
 
     def __post_init__(self) -> None:
         if self.bounds_m and len(self.bounds_m) != 4:
-            raise InvalidField("bounds_m", f"{list(self.bounds_m)} must be [x0, y0, width, height]")
+            raise InvalidFieldError("bounds_m", f"{list(self.bounds_m)} must be [x0, y0, width, height]")
         for index, polygon in enumerate(self.obstacles):
             if len(polygon) < 3:
-                raise InvalidField(f"obstacles[{index}]", f"has {len(polygon)} vertices, a polygon needs 3")
+                raise InvalidFieldError(
+                    f"obstacles[{index}]", f"has {len(polygon)} vertices, a polygon needs 3"
+                )
 
 
 @dataclass(frozen=True)
@@ -129,7 +138,7 @@ class GpSection:
     def __post_init__(self) -> None:
         low, high = self.lengthscale_bounds_m
         if low >= high:
-            raise InvalidField("lengthscale_bounds_m", f"[{low}, {high}] must have low < high")
+            raise InvalidFieldError("lengthscale_bounds_m", f"[{low}, {high}] must have low < high")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
-from missiond.config.errors import ConfigError, InvalidField
+from missiond.config.errors import ConfigError, InvalidFieldError
 
 T = TypeVar("T")
 
@@ -38,7 +38,7 @@ def build(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
         return cls(**values)
     except ConfigError:
         raise
-    except InvalidField as exc:
+    except InvalidFieldError as exc:
         raise ConfigError(_join(path, exc.name), exc.problem) from exc
     except (ValueError, TypeError) as exc:
         raise ConfigError(path, str(exc)) from exc
@@ -139,7 +139,9 @@ def _check_range(field: dataclasses.Field[Any], value: Any, key: str) -> None:
             raise ConfigError(item_key, f"{item!r} is not in {left}{lo}, {hi}]")
 
 
-def ranged(default: Any, low: float | None = None, high: float | None = None, *, open_low: bool = False) -> Any:
+def ranged(
+    default: Any, low: float | None = None, high: float | None = None, *, open_low: bool = False
+) -> Any:
     """A dataclass field with a default and an allowed range the loader enforces."""
     metadata = {"min": low, "max": high, "min_exclusive": open_low}
     if isinstance(default, list):

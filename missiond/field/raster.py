@@ -26,7 +26,9 @@ class RasterField:
 
     def __post_init__(self) -> None:
         if self.z.ndim != 2 or self.z.shape != (self.y_m.size, self.x_m.size):
-            raise ValueError(f"raster z has shape {self.z.shape}, expected ({self.y_m.size}, {self.x_m.size})")
+            raise ValueError(
+                f"raster z has shape {self.z.shape}, expected ({self.y_m.size}, {self.x_m.size})"
+            )
         if self.x_m.size < 2 or self.y_m.size < 2:
             raise ValueError("raster needs at least 2 x 2 cells")
         if np.any(np.diff(self.x_m) <= 0) or np.any(np.diff(self.y_m) <= 0):
@@ -54,7 +56,7 @@ class RasterField:
         import tifffile
 
         with tifffile.TiffFile(Path(path)) as tif:
-            page = tif.pages[0]
+            page = tif.pages.first
             stored = page.asarray()
             raw = stored.astype(np.float64)
             tags = {tag.name: tag.value for tag in page.tags.values()}
@@ -92,7 +94,9 @@ class RasterField:
         cols = np.flatnonzero((self.x_m >= x0) & (self.x_m <= x0 + width))
         rows = np.flatnonzero((self.y_m >= y0) & (self.y_m <= y0 + height))
         if cols.size < 2 or rows.size < 2:
-            raise ValueError(f"window_m {window_m} holds fewer than 2 x 2 cells of the raster {self.bounds_m}")
+            raise ValueError(
+                f"window_m {window_m} holds fewer than 2 x 2 cells of the raster {self.bounds_m}"
+            )
         z = self.z[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
         return RasterField(self.x_m[cols], self.y_m[rows], z, self.source)
 

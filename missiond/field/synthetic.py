@@ -51,7 +51,10 @@ class SyntheticField:
         centred = points - np.array([x0 + width / 2, y0 + height / 2])
         value = self.options.offset + bumps + centred @ self._trend
         inside = (
-            (points[:, 0] >= x0) & (points[:, 0] <= x0 + width) & (points[:, 1] >= y0) & (points[:, 1] <= y0 + height)
+            (points[:, 0] >= x0)
+            & (points[:, 0] <= x0 + width)
+            & (points[:, 1] >= y0)
+            & (points[:, 1] <= y0 + height)
         )
         return np.where(inside, value, np.nan)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncGenerator, Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Self
@@ -90,7 +90,7 @@ class ZenohBus:
     def put_json(self, key: str, value: object) -> None:
         self.put(key, json.dumps(value, default=float).encode())
 
-    async def subscribe(self, key: str) -> AsyncIterator[Message]:
+    async def subscribe(self, key: str) -> AsyncGenerator[Message, None]:
         """`async for message in bus.subscribe("missiond/usv1/**")`: samples as they arrive."""
         loop = asyncio.get_running_loop()
         queue: asyncio.Queue[Message] = asyncio.Queue(QUEUE_SIZE)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -32,16 +34,19 @@ def load_config(
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file as a dict; a missing or malformed file is a ConfigError naming it."""
+    """A TOML file (or the JSON a parent process resolved) as a dict; errors name the file."""
     try:
         with path.open("rb") as stream:
+            if path.suffix == ".json":
+                data: dict[str, Any] = json.load(stream)
+                return data
             return tomllib.load(stream)
     except FileNotFoundError:
         raise ConfigError("", f"{path}: no such config file") from None
     except IsADirectoryError:
         raise ConfigError("", f"{path}: is a directory, not a config file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("", f"{path}: invalid TOML: {exc}") from None
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError("", f"{path}: invalid {path.suffix.lstrip('.').upper() or 'TOML'}: {exc}") from None
 
 
 def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, str]]:
@@ -80,3 +85,10 @@ def set_key(data: dict[str, Any], dotted: str, value: Any) -> None:
             raise ConfigError(".".join(parts[: depth + 1]), "is a value, not a table")
         node = child
     node[parts[-1]] = value
+
+
+def write_resolved(config: MissionConfig, path: Path) -> Path:
+    """Write the fully resolved config as JSON (for a child process, and as the run's record)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(dataclasses.asdict(config), indent=2))
+    return path

@@ -27,6 +27,9 @@ NEGATIVE_VAR_TOLERANCE = 1e-6
 PREDICT_CHUNK = 4096
 """Points per predict call; bounds the (chunk x m) kernel matrix a sparse GP builds."""
 
+_BELIEF_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticError)
+"""What a failing `predict` raises (torch raises RuntimeError); re-raised as PlanningError, chained."""
+
 _HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
 
 
@@ -63,7 +66,10 @@ def variance_at(belief: Belief, xs: NDArray[np.float64], chunk: int = PREDICT_CH
     parts = []
     for lo in range(0, points.shape[0], chunk):
         batch = points[lo : lo + chunk]
-        _, var = belief.predict(batch)
+        try:
+            _, var = belief.predict(batch)
+        except _BELIEF_ERRORS as exc:
+            raise PlanningError(f"belief.predict failed on {batch.shape[0]} points: {exc}") from exc
         parts.append(validated_variance(var, batch.shape[0]))
     return np.concatenate(parts)
 

@@ -21,7 +21,9 @@ from shapely.geometry.base import BaseGeometry
 class OccupancyGrid:
     """Free cells of `free_region` on a regular grid of `cell_m`, conservatively rasterised."""
 
-    def __init__(self, free_region: BaseGeometry, cell_m: float, sample_spacing_m: float | None = None) -> None:
+    def __init__(
+        self, free_region: BaseGeometry, cell_m: float, sample_spacing_m: float | None = None
+    ) -> None:
         if not cell_m > 0:
             raise ValueError(f"cell_m must be > 0, got {cell_m}")
         self.cell_m = float(cell_m)
@@ -41,7 +43,9 @@ class OccupancyGrid:
             shapely.prepare(shrunk)
             self.free = np.asarray(shapely.intersects_xy(shrunk, gx, gy), dtype=bool)
 
-    def cells_of(self, xy: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_]]:
+    def cells_of(
+        self, xy: NDArray[np.float64]
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_]]:
         """Row, column of the cell holding each point, and whether the point is on the grid at all."""
         f = (np.asarray(xy, dtype=np.float64).reshape(-1, 2) - self.origin_m) / self.cell_m
         j = np.floor(f[:, 0]).astype(np.intp)
@@ -71,6 +75,5 @@ class OccupancyGrid:
         t = (np.arange(owner.size) - starts[owner]) / np.maximum(counts[owner] - 1, 1)
         pts = a[owner] + t[:, None] * (b - a)[owner]
         ok = self.points_free(pts)
-        blocked = np.zeros(a.shape[0], dtype=bool)
-        np.logical_or.at(blocked, owner, ~ok)
-        return ~blocked
+        misses = np.bincount(owner, weights=(~ok).astype(np.float64), minlength=a.shape[0])
+        return np.asarray(misses == 0, dtype=bool)

@@ -68,7 +68,8 @@ class Path:
     @property
     def end(self) -> NDArray[np.float64]:
         """The last waypoint: the start of the next replan."""
-        return self.waypoints[-1]
+        end: NDArray[np.float64] = self.waypoints[-1]
+        return end
 
 
 def polyline_length_m(points: NDArray[np.float64]) -> float:
@@ -81,3 +82,18 @@ def polyline_length_m(points: NDArray[np.float64]) -> float:
 def empty_path(start: NDArray[np.float64], planner: str, reason: str, budget_m: float) -> Path:
     """The path that stays at `start`, with the reason it does not move."""
     return Path(start.reshape(1, 2), PlanInfo(planner=planner, reason=reason, budget_m=budget_m))
+
+
+def truncate_polyline(points: NDArray[np.float64], length_m: float) -> NDArray[np.float64]:
+    """The first `length_m` metres of a (k, 2) polyline (cut inside a segment if need be)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] < 2 or length_m <= 0:
+        return pts[:1].copy()
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if length_m >= arc[-1]:
+        return pts.copy()
+    k = int(np.searchsorted(arc, length_m, side="right"))  # arc[k-1] <= length_m < arc[k]
+    t = (length_m - arc[k - 1]) / seg[k - 1] if seg[k - 1] > 0 else 0.0
+    cut = pts[k - 1] + t * (pts[k] - pts[k - 1])
+    return np.vstack([pts[:k], cut])

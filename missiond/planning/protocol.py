@@ -10,6 +10,9 @@ from numpy.typing import NDArray
 
 from missiond.planning.path import Path
 
+PointLike = Sequence[float] | NDArray[np.float64]
+"""A position (x, y) in metres: a tuple, list or (2,) array."""
+
 
 @runtime_checkable
 class Belief(Protocol):
@@ -28,6 +31,6 @@ class Planner(Protocol):
     A zero (or negative) remaining budget gives an empty path (just the start) with `info.reason` set.
     """
 
-    def plan(self, start: Sequence[float], belief: Belief, budget_m: float) -> Path: ...
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Path: ...
 
     def reset(self) -> None: ...

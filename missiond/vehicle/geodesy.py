@@ -25,12 +25,14 @@ def e7_to_deg(value: int) -> float:
 
 def valid_lat_lon(lat_deg: float, lon_deg: float) -> bool:
     """Finite and inside [-90, 90] x [-180, 180]."""
-    return math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0
+    return (
+        math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0
+    )
 
 
 @dataclass(frozen=True)
 class LocalFrame:
-    """A local tangent plane: x east, y north, z up, in metres from (origin_lat_deg, origin_lon_deg, origin_alt_m).
+    """A local tangent plane: x east, y north, z up, in metres from the origin (lat, lon, alt).
 
     >>> frame = LocalFrame(-31.9775, 115.8735)
     >>> lat, lon, _ = frame.to_geodetic(100.0, 0.0)
@@ -46,7 +48,9 @@ class LocalFrame:
         if not valid_lat_lon(self.origin_lat_deg, self.origin_lon_deg):
             raise ValueError(f"origin ({self.origin_lat_deg}, {self.origin_lon_deg}) is not a valid lat/lon")
 
-    def to_local(self, lat_deg: float, lon_deg: float, alt_m: float | None = None) -> tuple[float, float, float]:
+    def to_local(
+        self, lat_deg: float, lon_deg: float, alt_m: float | None = None
+    ) -> tuple[float, float, float]:
         """(x east, y north, z up) in metres; altitude defaults to the origin's."""
         alt = self.origin_alt_m if alt_m is None else alt_m
         e, n, u = pymap3d.geodetic2enu(

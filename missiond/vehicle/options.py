@@ -19,13 +19,14 @@ GuidanceMode = Literal["velocity_yaw", "position"]
 class LinkOptions:
     """How to reach the autopilot, who we are on that link, and how hard to insist on commands.
 
-    The default identity is the vehicle's own system id with component 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
-    as a companion computer uses. Arming is off unless `allow_arm` is set: never arm a real boat by default.
+    We speak as system 245, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER): a system id of our own, because
+    an autopilot (and our SITL) ignores messages that claim its own system id. Arming is off unless
+    `allow_arm` is set: never arm a real boat by default.
     """
 
     url: str = "udpin:127.0.0.1:14550"
     baud: int = field(default=57600, metadata={"min": 1200, "max": 4_000_000})
-    source_system: int = field(default=1, metadata={"min": 1, "max": 255})
+    source_system: int = field(default=245, metadata={"min": 1, "max": 255})
     source_component: int = field(default=191, metadata={"min": 1, "max": 255})
     target_system: int = field(default=1, metadata={"min": 1, "max": 255})
     target_component: int = field(default=1, metadata={"min": 0, "max": 255})
@@ -35,8 +36,8 @@ class LinkOptions:
     command_timeout_s: float = field(default=1.5, metadata={"min": 0.05, "max": 60.0})
     command_retries: int = field(default=3, metadata={"min": 0, "max": 20})
     mode_timeout_s: float = field(default=5.0, metadata={"min": 0.1, "max": 60.0})
-    origin_lat_deg: float = field(default=-31.9775, metadata={"min": -90.0, "max": 90.0})
-    origin_lon_deg: float = field(default=115.8735, metadata={"min": -180.0, "max": 180.0})
+    origin_lat_deg: float = field(default=-32.02, metadata={"min": -90.0, "max": 90.0})
+    origin_lon_deg: float = field(default=115.83, metadata={"min": -180.0, "max": 180.0})
     origin_alt_m: float = 0.0
     allow_arm: bool = False
     queue_size: int = field(default=64, metadata={"min": 1, "max": 100_000})

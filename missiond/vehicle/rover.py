@@ -18,7 +18,8 @@ MODES: dict[str, int] = {
 }
 MODE_NAMES: dict[int, str] = {number: name for name, number in MODES.items()}
 
-# SET_POSITION_TARGET_*: a set bit means "ignore this field" (bits: x y z vx vy vz ax ay az force yaw yaw_rate).
+# SET_POSITION_TARGET_*: a set bit means "ignore this field"
+# (bits 0-11: x y z vx vy vz ax ay az force yaw yaw_rate).
 TYPE_MASK_POSITION = 0x0DFC
 TYPE_MASK_VELOCITY = 0x0DE7
 TYPE_MASK_VELOCITY_YAW = 0x09E7  # 2535

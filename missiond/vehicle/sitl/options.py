@@ -16,7 +16,9 @@ from typing import Any, Literal
 SensorKind = Literal["depth", "named_value"]
 
 
-def _ranged(default: Any, low: float | None = None, high: float | None = None, *, open_low: bool = False) -> Any:
+def _ranged(
+    default: Any, low: float | None = None, high: float | None = None, *, open_low: bool = False
+) -> Any:
     return dataclasses.field(default=default, metadata={"min": low, "max": high, "min_exclusive": open_low})
 
 
@@ -69,7 +71,9 @@ class VesselOptions:
     def __post_init__(self) -> None:
         _check_ranges(self)
         if self.cruise_speed_mps > self.max_speed_mps:
-            raise ValueError(f"cruise_speed_mps {self.cruise_speed_mps} exceeds max_speed_mps {self.max_speed_mps}")
+            raise ValueError(
+                f"cruise_speed_mps {self.cruise_speed_mps} exceeds max_speed_mps {self.max_speed_mps}"
+            )
 
 
 @dataclass(frozen=True)

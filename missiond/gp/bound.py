@@ -1,0 +1,236 @@
+r"""The collapsed online (VFE) bound of Bui, Nguyen and Turner (2017) and the posterior it implies.
+
+Notation: a = old inducing inputs, b = new inducing inputs, f = the batch (N points), s2 = noise
+variance, y centred on the prior mean. The old posterior q(u_a) = N(m_a, S_a) and K'_aa (at the old
+hyperparameters) enter only through the frozen :class:`OldSummary`. With no old summary the bound is
+Titsias' (2009) collapsed bound, which is what :class:`~missiond.gp.sgpr.SGPR` uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from missiond.gp.kernel import rbf
+from missiond.gp.linalg import robust_cholesky, tri_solve, tri_solve_t
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """Base and maximum diagonal jitter, relative to the outputscale (or to 1 for D)."""
+
+    base: float = 1e-8
+    maximum: float = 1e-2
+
+
+@dataclass(frozen=True)
+class Posterior:
+    r"""q(u_b) in factored form: :math:`K'_{bb} = L_K L_K^T`, :math:`D = L_D L_D^T`, g.
+
+    With :math:`A_s = L_K^{-1} K_{bs}` and :math:`B_s = L_D^{-1} A_s`: mean = :math:`B_s^T g`,
+    latent variance = :math:`k_{ss} - |A_s|^2 + |B_s|^2`; in particular
+    :math:`m_b = L_K L_D^{-T} g` and :math:`S_b = L_K D^{-1} L_K^T`.
+    """
+
+    z: torch.Tensor
+    L_K: torch.Tensor
+    L_D: torch.Tensor
+    g: torch.Tensor
+    k_jitter: float
+
+
+@dataclass(frozen=True)
+class OldSummary:
+    r"""The frozen old posterior, in the forms the bound needs.
+
+    From a :class:`Posterior` (z = Z_a, L_K = chol K'_aa, L_D, g):
+    :math:`\eta = S_a^{-1} m_a = L_K^{-T} L_D g`,
+    :math:`M = S_a^{-1} - K'^{-1}_{aa} = L_K^{-T}(L_D L_D^T - I) L_K^{-1}`,
+    ``const`` = :math:`-\tfrac12 m_a^T S_a^{-1} m_a + \tfrac12\log|K'_{aa}| - \tfrac12\log|S_a|
+    = -\tfrac12|g|^2 + \sum\log\operatorname{diag} L_D`.
+    """
+
+    post: Posterior
+    eta: torch.Tensor
+    M: torch.Tensor | None
+    const: torch.Tensor
+
+    @classmethod
+    def of(cls, post: Posterior, with_M: bool = True) -> OldSummary:
+        """Summarise ``post`` (detached: the summary is a constant while the next batch is learned)."""
+        L_K, L_D, g = post.L_K.detach(), post.L_D.detach(), post.g.detach()
+        eta = tri_solve_t(L_K, L_D @ g)
+        const = -0.5 * (g @ g) + torch.log(torch.diagonal(L_D)).sum()
+        M = None
+        if with_M:
+            E = L_D @ L_D.mT - torch.eye(L_D.shape[0], dtype=L_D.dtype)
+            X = tri_solve_t(L_K, E)  # L_K^{-T} E
+            M = tri_solve_t(L_K, X.mT)
+            M = 0.5 * (M + M.mT)
+        return cls(post, eta, M, const)
+
+
+@dataclass(frozen=True)
+class BoundResult:
+    """The bound value (differentiable) and the posterior at these hyperparameters."""
+
+    value: torch.Tensor
+    post: Posterior
+    jitter: float
+
+
+def online_bound(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    z_b: torch.Tensor,
+    lengthscale: torch.Tensor,
+    outputscale: torch.Tensor,
+    noise_sd: torch.Tensor,
+    old: OldSummary | None,
+    jitter: Jitter,
+    prefix: bool = False,
+) -> BoundResult:
+    r"""The collapsed online bound F and the new posterior, as the reference implementation computes it.
+
+    .. math::
+        c = K_{bf} y / s^2 + K_{ba} S_a^{-1} m_a,\quad L_b = \operatorname{chol} K_{bb},\quad
+        A_f = L_b^{-1} K_{bf} / s,\quad A_a = L_b^{-1} K_{ba}
+
+        D = I + A_f A_f^T + A_a (S_a^{-1} - K'^{-1}_{aa}) A_a^T,\quad g = L_D^{-1} L_b^{-1} c
+
+        F = -\tfrac N2\log 2\pi - \tfrac N2 \log s^2 - \tfrac{|y|^2}{2s^2} - \tfrac12 m_a^T S_a^{-1} m_a
+            + \tfrac12|g|^2 - \sum\log\operatorname{diag}L_D - \tfrac{\sum k_{ff}}{2s^2}
+            + \tfrac12\operatorname{tr}(A_f A_f^T) + \tfrac12\log|K'_{aa}| - \tfrac12\log|S_a|
+            - \tfrac12\operatorname{tr}[(S_a^{-1} - K'^{-1}_{aa})(K_{aa} - A_a^T A_a)]
+
+    Cost O(N m_b^2 + m_b^2 m_a + m_b m_a^2 + m_b^3). Differentiable in the three hyperparameters.
+
+    ``prefix=True`` promises Z_b[:m_a] == Z_a (the old inducing inputs kept, in order). Then, with the
+    cross-covariance taken from the same jittered prior as K_bb (:math:`K'_{ba} = (K_{bb} + jI)_{:,a}`),
+    :math:`A_a = L_b^{-1}K'_{ba} = [L_{aa}^T; 0]` exactly, where :math:`L_{aa}` is the leading block of
+    :math:`L_b`; so :math:`A_a M A_a^T = \operatorname{blockdiag}(L_{aa}^T M L_{aa}, 0)` and the trace term
+    is zero (:math:`K'_{aa} = A_a^T A_a`): the same bound without the m_b x m_a solve, K_aa or the trace.
+    """
+    s2 = noise_sd * noise_sd
+    n = x.shape[0]
+    m = z_b.shape[0]
+    K_bb = rbf(z_b, z_b, lengthscale, outputscale)
+    scale = float(outputscale.detach())
+    L_b, j_b = robust_cholesky(K_bb, scale, jitter.base, jitter.maximum, "K_bb (inducing covariance)")
+    K_bf = rbf(z_b, x, lengthscale, outputscale)
+    A_f = tri_solve(L_b, K_bf) / noise_sd
+    c = K_bf @ y / s2
+    D = torch.eye(m, dtype=x.dtype) + A_f @ A_f.mT
+    value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
+    value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum()
+    if old is not None:
+        if old.M is None:
+            raise ValueError("old summary lacks M; build it with OldSummary.of(post, with_M=True)")
+        z_a = old.post.z
+        p = z_a.shape[0]
+        if prefix:
+            c = c + K_bb[:, :p] @ old.eta + torch.nn.functional.pad(j_b * old.eta, (0, m - p))
+            L_aa = L_b[:p, :p]
+            Q = L_aa.mT @ (old.M @ L_aa)
+            D = D + torch.nn.functional.pad(Q, (0, m - p, 0, m - p))
+            value = value + old.const
+        else:
+            # jittered prior throughout: u at a point shared by Z_a and Z_b is one variable
+            same = (z_b.unsqueeze(1) == z_a.unsqueeze(0)).all(-1).to(x.dtype)
+            K_ba = rbf(z_b, z_a, lengthscale, outputscale) + j_b * same
+            c = c + K_ba @ old.eta
+            A_a = tri_solve(L_b, K_ba)
+            AM = A_a @ old.M
+            D = D + AM @ A_a.mT
+            K_aa = rbf(z_a, z_a, lengthscale, outputscale) + j_b * torch.eye(p, dtype=x.dtype)
+            trace = (old.M * K_aa).sum() - (AM * A_a).sum()
+            value = value + old.const - 0.5 * trace
+    D = 0.5 * (D + D.mT)
+    L_D, j_D = robust_cholesky(D, 1.0, 0.0, jitter.maximum, "D (posterior precision, whitened)")
+    g = tri_solve(L_D, tri_solve(L_b, c))
+    value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
+    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+
+
+def extend_posterior(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    z_new: torch.Tensor,
+    lengthscale: torch.Tensor,
+    outputscale: torch.Tensor,
+    noise_sd: torch.Tensor,
+    old: OldSummary,
+    jitter: Jitter,
+) -> BoundResult:
+    r"""The same bound and posterior when Z_b = [Z_a; Z_new] and the hyperparameters are unchanged.
+
+    Then :math:`L_b` is the block extension of :math:`L_a` and :math:`A_a = L_b^{-1}K'_{ba} = [L_a^T; 0]`
+    exactly, so :math:`D = \operatorname{blockdiag}(L_{D,a}L_{D,a}^T, I) + A_f A_f^T`,
+    :math:`L_b^{-1} c = A_f y / s + [L_{D,a} g_a; 0]` and the trace term vanishes
+    (:math:`K_{aa} = A_a^T A_a`). One m x m Cholesky of D and O(N m^2) work: no K_bb refactorisation,
+    no congruence with :math:`S_a^{-1} - K'^{-1}_{aa}`. Not differentiable (not needed).
+    """
+    pa = old.post
+    p = pa.z.shape[0]
+    k = z_new.shape[0]
+    s2 = noise_sd * noise_sd
+    scale = float(outputscale)
+    L_b = pa.L_K
+    j_b = pa.k_jitter
+    if k:
+        K_an = rbf(pa.z, z_new, lengthscale, outputscale)
+        L_na = tri_solve(pa.L_K, K_an).mT
+        S = rbf(z_new, z_new, lengthscale, outputscale) - L_na @ L_na.mT
+        S = 0.5 * (S + S.mT)
+        # same base jitter as K'_aa, so that K'_bb restricted to a is K'_aa
+        L_nn, j_n = robust_cholesky(
+            S + (pa.k_jitter - jitter.base * scale) * torch.eye(k, dtype=S.dtype),
+            scale,
+            jitter.base,
+            jitter.maximum,
+            "K_bb (new inducing block)",
+        )
+        L_b = torch.zeros(p + k, p + k, dtype=S.dtype)
+        L_b[:p, :p] = pa.L_K
+        L_b[p:, :p] = L_na
+        L_b[p:, p:] = L_nn
+        j_b = max(pa.k_jitter, j_n)
+    z_b = torch.cat([pa.z, z_new], dim=0)
+    m = p + k
+    n = x.shape[0]
+    A_f = tri_solve(L_b, rbf(z_b, x, lengthscale, outputscale)) / noise_sd
+    D = torch.zeros(m, m, dtype=x.dtype)
+    D[:p, :p] = pa.L_D @ pa.L_D.mT
+    if k:
+        D[p:, p:] = torch.eye(k, dtype=x.dtype)
+    D = D + A_f @ A_f.mT
+    D = 0.5 * (D + D.mT)
+    L_D, j_D = robust_cholesky(D, 1.0, 0.0, jitter.maximum, "D (posterior precision, whitened)")
+    rhs = A_f @ y / noise_sd
+    rhs[:p] += pa.L_D @ pa.g
+    g = tri_solve(L_D, rhs)
+    value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
+    value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum() + old.const
+    value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
+    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+
+
+def predict(
+    post: Posterior, xs: torch.Tensor, lengthscale: torch.Tensor, outputscale: torch.Tensor, chunk: int = 4096
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Latent mean (centred) and variance at ``xs``, in chunks to bound memory; variance clamped >= 0."""
+    means, variances = [], []
+    for i in range(0, xs.shape[0], chunk):
+        xc = xs[i : i + chunk]
+        A = tri_solve(post.L_K, rbf(post.z, xc, lengthscale, outputscale))
+        B = tri_solve(post.L_D, A)
+        means.append(B.mT @ post.g)
+        variances.append((outputscale - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
+    if not means:
+        empty = torch.zeros(0, dtype=xs.dtype)
+        return empty, empty
+    return torch.cat(means), torch.cat(variances)

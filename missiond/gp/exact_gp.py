@@ -1,0 +1,241 @@
+"""Exact GP regression: all data kept, hyperparameters re-learned on all data at each update."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from missiond.gp import state as state_io
+from missiond.gp._base import initial_hyperparameters, prior_prediction
+from missiond.gp._types import FloatArray, to_numpy, to_tensor
+from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
+from missiond.gp.kernel import rbf
+from missiond.gp.learning import maximise
+from missiond.gp.linalg import robust_cholesky, tri_solve, tri_solve_t
+from missiond.gp.options import ExactGPOptions, with_overrides
+from missiond.gp.report import UpdateReport
+from missiond.gp.validation import check_batch, check_points
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class _Fit:
+    L: torch.Tensor  # chol(K + s2 I + jitter)
+    alpha: torch.Tensor  # (K + s2 I)^-1 (y - mu)
+    value: float
+    jitter: float
+
+
+def log_marginal_likelihood(
+    X: torch.Tensor,
+    Y: torch.Tensor,
+    lengthscale: torch.Tensor,
+    outputscale: torch.Tensor,
+    noise_sd: torch.Tensor,
+    jitter: float,
+    max_jitter: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    r""":math:`\log\mathcal N(y \mid 0, K + \sigma^2 I)`, its Cholesky factor, alpha and the jitter used.
+
+    Differentiable in the three hyperparameters through the analytic gradient
+    :math:`\partial F/\partial\theta = \tfrac12\operatorname{tr}[(\alpha\alpha^T - K_y^{-1})\,
+    \partial K_y/\partial\theta]` (:class:`_ExactLML`): one Cholesky and one Cholesky inverse per
+    step and three n x n matrices of memory, about a fifth of the work and memory of autograd
+    through the Cholesky factorisation.
+    """
+    box: dict[str, Any] = {}
+    value = _ExactLML.apply(lengthscale, outputscale, noise_sd, X, Y, jitter, max_jitter, box)
+    return value, box["L"], box["alpha"], float(box["jitter"])
+
+
+class _ExactLML(torch.autograd.Function):
+    """Exact log marginal likelihood with a hand-written backward pass (RBF kernel)."""
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any,
+        lengthscale: torch.Tensor,
+        outputscale: torch.Tensor,
+        noise_sd: torch.Tensor,
+        X: torch.Tensor,
+        Y: torch.Tensor,
+        jitter: float,
+        max_jitter: float,
+        box: dict[str, Any],
+    ) -> torch.Tensor:
+        K = rbf(X, X, lengthscale, outputscale)
+        Ky = K.clone()
+        Ky.diagonal().add_(noise_sd * noise_sd)
+        L, j = robust_cholesky(Ky, float(outputscale), jitter, max_jitter, "K + noise (exact GP)")
+        del Ky
+        alpha = torch.cholesky_solve(Y.unsqueeze(-1), L).squeeze(-1)
+        value = -0.5 * (Y @ alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * X.shape[0] * _LOG_2PI
+        ctx.save_for_backward(lengthscale, outputscale, noise_sd, X, K, L, alpha)
+        box.update(L=L, alpha=alpha, jitter=j)
+        return value
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # type: ignore[override]
+        lengthscale, outputscale, noise_sd, X, K, L, alpha = ctx.saved_tensors
+        W = torch.cholesky_inverse(L)  # K_y^{-1}
+        W.neg_().add_(torch.outer(alpha, alpha))  # alpha alpha^T - K_y^{-1} = 2 dF/dK_y
+        g_sd = 0.5 * torch.diagonal(W).sum() * 2.0 * noise_sd
+        W.mul_(K)  # W o K: dK/d(outputscale) = K / s, dK/dl_d = K o Delta_d^2 / l_d^3
+        g_os = 0.5 * W.sum() / outputscale
+        r = W.sum(1)
+        # sum_ij (W o K)_ij (x_id - x_jd)^2 = 2 sum_i x_id^2 r_i - 2 x_d^T (W o K) x_d, W o K symmetric
+        quad = ((W @ X) * X).sum(0)
+        g_ls = 0.5 * (2.0 * (X * X).T @ r - 2.0 * quad) / lengthscale**3
+        return grad * g_ls, grad * g_os, grad * g_sd, None, None, None, None, None
+
+
+class ExactGP:
+    r"""Exact GP regression (the paper's "GP" baseline).
+
+    .. math::
+        \bar f_* = \mu + K_{*f}(K_{ff} + \sigma^2 I)^{-1}(y - \mu),\qquad
+        \mathbb V f_* = k_{**} - K_{*f}(K_{ff} + \sigma^2 I)^{-1}K_{f*}
+
+    with the hyperparameters maximising :math:`\log\mathcal N(y \mid \mu, K_{ff} + \sigma^2 I)` by
+    ``steps_per_update`` gradient steps over all data at every update (O(n^3) each), warm started.
+    Without learning, ``update`` only stores the batch; the O(n^3) factorisation then happens at the
+    next ``predict`` (or learning update). Prior mean as in
+    :class:`~missiond.gp.streaming_sgp.StreamingSGP`.
+
+    Example:
+        >>> x = np.array([[0.0, 0.0], [10.0, 0.0]]); y = np.array([1.0, 2.0])
+        >>> h = Hyperparameters((10.0, 10.0), 1.0, 0.01, 0.0)
+        >>> gp = ExactGP(hyperparameters=h, learn_hyperparameters=False); r = gp.update(x, y)
+        >>> bool(abs(gp.predict(x)[0][0] - 1.0) < 1e-3)
+        True
+    """
+
+    def __init__(
+        self,
+        options: ExactGPOptions | None = None,
+        *,
+        hyperparameters: Hyperparameters | None = None,
+        learn_hyperparameters: bool = True,
+        seed: int = 0,
+        **overrides: Any,
+    ) -> None:
+        self.options = with_overrides(options or ExactGPOptions(), overrides)
+        self.learn_hyperparameters = bool(learn_hyperparameters)
+        self.seed = int(seed)
+        self._hyper = hyperparameters
+        self._origin: FloatArray | None = None
+        self._x = np.zeros((0, 2))
+        self._y = np.zeros(0)
+        self._fit: _Fit | None = None
+
+    @property
+    def hyperparameters(self) -> Hyperparameters | None:
+        """Current values in physical units (None before the first batch if none were given)."""
+        return self._hyper
+
+    def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
+        """Append the batch; when learning, re-learn on all data and refactorise. Atomic on failure."""
+        t0 = time.perf_counter()
+        xa, ya = check_batch(x, y)
+        o = self.options
+        do_learn = self.learn_hyperparameters if learn is None else bool(learn)
+        h = self._hyper or initial_hyperparameters(ya, o)
+        origin = self._origin if self._origin is not None else np.asarray(xa.mean(axis=0), dtype=np.float64)
+        x_all = np.concatenate([self._x, xa])
+        y_all = np.concatenate([self._y, ya])
+        steps, fit = 0, None
+        if do_learn and o.steps_per_update > 0:
+            X, Y = to_tensor(x_all - origin), to_tensor(y_all - h.mean)
+            raw = RawHyperparameters(h, o.bounds())
+
+            def objective() -> torch.Tensor:
+                ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+                return log_marginal_likelihood(X, Y, ls, os, sd, o.jitter, o.max_jitter)[0]
+
+            steps = maximise(
+                objective, [raw.raw], o.steps_per_update, o.learning_rate, o.optimizer, X.shape[0]
+            )
+            h = raw.value()
+            fit = self._factorise(x_all, y_all, origin, h)
+        self._hyper, self._origin, self._x, self._y, self._fit = h, origin, x_all, y_all, fit
+        return UpdateReport(
+            n_batch=xa.shape[0],
+            n_seen=x_all.shape[0],
+            m_inducing=x_all.shape[0],
+            steps=steps,
+            seconds=time.perf_counter() - t0,
+            bound=None if fit is None else fit.value,
+            inducing_stopped_early=False,
+            inducing_stop_reason="none",
+            jitter=0.0 if fit is None else fit.jitter,
+            hyperparameters=h,
+            path="exact",
+        )
+
+    def _factorise(self, x: FloatArray, y: FloatArray, origin: FloatArray, h: Hyperparameters) -> _Fit:
+        ls, os, sd = tensors(h)
+        with torch.no_grad():
+            value, L, alpha, j = log_marginal_likelihood(
+                to_tensor(x - origin),
+                to_tensor(y - h.mean),
+                ls,
+                os,
+                sd,
+                self.options.jitter,
+                self.options.max_jitter,
+            )
+        return _Fit(L, alpha, float(value), j)
+
+    def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Latent mean and variance (no noise) at ``xs`` (n, 2) metres."""
+        if self._x.shape[0] == 0 or self._hyper is None or self._origin is None:
+            return prior_prediction(xs, self._hyper, type(self).__name__)
+        pts = check_points(xs, "xs", allow_empty=True)
+        if self._fit is None:
+            self._fit = self._factorise(self._x, self._y, self._origin, self._hyper)
+        ls, os, _ = tensors(self._hyper)
+        X = to_tensor(self._x - self._origin)
+        means, variances = [], []
+        with torch.no_grad():
+            for i in range(0, pts.shape[0], 2048):
+                K_sf = rbf(to_tensor(pts[i : i + 2048] - self._origin), X, ls, os)
+                V = tri_solve(self._fit.L, K_sf.mT)
+                means.append(K_sf @ self._fit.alpha)
+                variances.append((os - (V * V).sum(0)).clamp_min(0.0))
+        if not means:
+            return np.zeros(0), np.zeros(0)
+        return to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances))
+
+    def state_bytes(self) -> bytes:
+        """Options, hyperparameters, origin and all data (the factorisation is recomputed on load)."""
+        header: dict[str, Any] = {
+            "options": self.options.to_dict(),
+            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
+            "learn_hyperparameters": self.learn_hyperparameters,
+            "seed": self.seed,
+            "origin": None if self._origin is None else self._origin.tolist(),
+        }
+        return state_io.pack(type(self).__name__, header, {"x": self._x, "y": self._y})
+
+    @classmethod
+    def from_state_bytes(cls, blob: bytes) -> ExactGP:
+        """The model that wrote ``blob``."""
+        head, arrays = state_io.unpack(blob, cls.__name__)
+        hyp = head["hyperparameters"]
+        gp = cls(
+            ExactGPOptions.from_dict(head["options"]),
+            hyperparameters=None if hyp is None else Hyperparameters.from_dict(hyp),
+            learn_hyperparameters=bool(head["learn_hyperparameters"]),
+            seed=int(head["seed"]),
+        )
+        gp._x, gp._y = arrays["x"], arrays["y"]
+        if head["origin"] is not None:
+            gp._origin = np.asarray(head["origin"], dtype=np.float64)
+        return gp

@@ -1,0 +1,144 @@
+"""Kernel and likelihood hyperparameters in physical units, and their learning bounds."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from missiond.gp._types import DTYPE
+from missiond.gp.constraints import LogSoftplusInterval
+
+
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} must be finite and > 0; got {value!r}")
+    return v
+
+
+def _interval(name: str, pair: tuple[float, float]) -> tuple[float, float]:
+    if len(pair) != 2:
+        raise ValueError(f"{name} must be a (lower, upper) pair; got {pair!r}")
+    lo, hi = float(pair[0]), float(pair[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+        raise ValueError(f"{name} must satisfy 0 < lower < upper < inf; got {pair!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    r"""RBF kernel, Gaussian noise and constant prior mean, in physical units.
+
+    :math:`f \sim \mathcal{GP}(\mu, k)`, :math:`k(x, x') = s \exp(-\tfrac12 \sum_i ((x_i - x'_i)/l_i)^2)`,
+    :math:`y = f(x) + \varepsilon`, :math:`\varepsilon \sim \mathcal N(0, \sigma^2)`, with
+    ``lengthscale_m`` = (l_x, l_y) metres, ``outputscale`` = s (units of y squared), ``noise_sd`` = σ
+    (units of y) and ``mean`` = μ (units of y).
+
+    Example:
+        >>> Hyperparameters(lengthscale_m=(25.0, 25.0), outputscale=1.0, noise_sd=0.1, mean=-8.0).noise_sd
+        0.1
+    """
+
+    lengthscale_m: tuple[float, float]
+    outputscale: float
+    noise_sd: float
+    mean: float = 0.0
+
+    def __post_init__(self) -> None:
+        ls = tuple(self.lengthscale_m)
+        if len(ls) != 2:
+            raise ValueError(f"lengthscale_m must have two entries (x, y); got {self.lengthscale_m!r}")
+        object.__setattr__(
+            self,
+            "lengthscale_m",
+            (_positive("lengthscale_m[0]", ls[0]), _positive("lengthscale_m[1]", ls[1])),
+        )
+        object.__setattr__(self, "outputscale", _positive("outputscale", self.outputscale))
+        object.__setattr__(self, "noise_sd", _positive("noise_sd", self.noise_sd))
+        mean = float(self.mean)
+        if not math.isfinite(mean):
+            raise ValueError(f"mean must be finite; got {self.mean!r}")
+        object.__setattr__(self, "mean", mean)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dictionary (floats keep their exact value through ``json``)."""
+        return {
+            "lengthscale_m": list(self.lengthscale_m),
+            "outputscale": self.outputscale,
+            "noise_sd": self.noise_sd,
+            "mean": self.mean,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Hyperparameters:
+        """The inverse of :meth:`to_dict`."""
+        ls = d["lengthscale_m"]
+        return cls(
+            (float(ls[0]), float(ls[1])), float(d["outputscale"]), float(d["noise_sd"]), float(d["mean"])
+        )
+
+
+@dataclass(frozen=True)
+class HyperparameterBounds:
+    """Closed intervals that learning keeps each positive hyperparameter in."""
+
+    lengthscale_m: tuple[float, float] = (1.0, 500.0)
+    outputscale: tuple[float, float] = (1e-4, 1e4)
+    noise_sd: tuple[float, float] = (1e-3, 10.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lengthscale_m", _interval("lengthscale bounds", self.lengthscale_m))
+        object.__setattr__(self, "outputscale", _interval("outputscale bounds", self.outputscale))
+        object.__setattr__(self, "noise_sd", _interval("noise_sd bounds", self.noise_sd))
+
+
+class RawHyperparameters:
+    """Unconstrained learnable tensor ``raw`` = (raw_l_x, raw_l_y, raw_outputscale, raw_noise_sd).
+
+    The prior mean is not learned: it is fixed after the first batch (see the model classes).
+    """
+
+    def __init__(self, h: Hyperparameters, bounds: HyperparameterBounds) -> None:
+        self.mean = h.mean
+        self._ls = LogSoftplusInterval(*bounds.lengthscale_m)
+        self._os = LogSoftplusInterval(*bounds.outputscale)
+        self._sd = LogSoftplusInterval(*bounds.noise_sd)
+        values = [
+            self._ls.inverse(h.lengthscale_m[0]),
+            self._ls.inverse(h.lengthscale_m[1]),
+            self._os.inverse(h.outputscale),
+            self._sd.inverse(h.noise_sd),
+        ]
+        self.raw = torch.tensor(values, dtype=DTYPE, requires_grad=True)
+
+    def lengthscale(self) -> torch.Tensor:
+        """(2,) metres, differentiable."""
+        return self._ls.transform(self.raw[:2])
+
+    def outputscale(self) -> torch.Tensor:
+        """Signal variance, differentiable."""
+        return self._os.transform(self.raw[2])
+
+    def noise_sd(self) -> torch.Tensor:
+        """Noise standard deviation, differentiable."""
+        return self._sd.transform(self.raw[3])
+
+    def value(self) -> Hyperparameters:
+        """Current values in physical units."""
+        with torch.no_grad():
+            ls = self.lengthscale()
+            return Hyperparameters(
+                (float(ls[0]), float(ls[1])), float(self.outputscale()), float(self.noise_sd()), self.mean
+            )
+
+
+def tensors(h: Hyperparameters) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(lengthscale, outputscale, noise_sd) as constant float64 tensors."""
+    return (
+        torch.tensor(h.lengthscale_m, dtype=DTYPE),
+        torch.tensor(h.outputscale, dtype=DTYPE),
+        torch.tensor(h.noise_sd, dtype=DTYPE),
+    )

@@ -1,0 +1,285 @@
+"""The paper's planner: an RRT* grown toward the entropy maximiser x*, cut at the decision radius r.
+
+Algorithm 2 of the paper, per replan from the root nu_0 = `start`:
+
+1. x* = argmax_x H(x), H(x) = 1/2 log(2 pi e var(x)) (`acquisition.maximise_entropy`).
+2. Grow an RRT* from the root until it holds `n_max` nodes: the target is x* with probability epsilon,
+   else a uniform free point; steer `step_m` from the nearest node; choose the parent of least path
+   cost d among collision-free neighbours within `rewire_radius_m`; rewire neighbours through the new
+   node where that shortens their d, shifting the costs of their descendants.
+3. Evaluate H at every node in one batched `predict`, accumulate h(v) = h(parent) + (entropy gained on
+   the edge), and return root -> S, S = argmax I(v) = h(v) / d(v) over nodes with d(v) <= min(r, budget).
+
+Choices beyond the paper, each an option:
+
+- `entropy_weighting="length"` (default) accumulates h(v) = h(p) + |v - p| (H(v) + H(p)) / 2, so
+  I(v) = h(v) / d(v) is exactly the length-weighted mean entropy along the path. The paper's literal
+  h(v) = h(p) + H(v) (`"node"`) makes I depend on node spacing and on the units of the field (adding a
+  constant to H, i.e. rescaling the field, then changes which path wins).
+- Random targets are drawn within `sampling_radius_m` of the root (default min(r, budget)): only nodes within
+  path length r can be chosen, so uniform sampling over a 2 km map would waste almost every node.
+  `float("inf")` samples the whole reachable free space, as in the paper.
+- S must lie at least `min_path_fraction * min(r, budget)` from the root along the tree (if any node
+  does), so the path is long enough for the next replan to finish before the boat reaches its end.
+- Nodes beyond min(r, budget) are not added, so every node counts toward the choice of S.
+
+State between calls: none by default. The daemon passes the end of the previous path as the next
+`start`. With `warm_start=True`, a plan whose start equals the previous S reuses the subtree below S
+(its costs re-rooted; entropies are always re-evaluated on the new belief). `reset()` drops that tree
+and reseeds the generator, so a reset planner repeats its plans exactly. Not thread-safe.
+
+Example::
+
+    planner = InformativeRRTStar(ws, RRTStarOptions(epsilon=0.1, n_max=300, decision_radius_m=30.0, seed=0))
+    path = planner.plan(start=(5.0, 5.0), belief=gp, budget_m=400.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.planning.acquisition import AcquisitionOptions, maximise_entropy
+from missiond.planning.entropy import entropy_at, length_weighted_mean
+from missiond.planning.errors import PlanningError
+from missiond.planning.path import Path, PlanInfo, empty_path
+from missiond.planning.protocol import Belief, PointLike
+from missiond.planning.timing import Stopwatch
+from missiond.planning.tree import Tree, TreeSnapshot
+from missiond.planning.workspace import Workspace
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RRTStarOptions:
+    """Settings of `InformativeRRTStar` (metres, counts, probabilities).
+
+    Defaults: r = 30 m and epsilon = 0.1 as in the paper's best run; a 3 m step gives about one node per
+    10 m^2 of the r-disc at n_max = 300; the 6 m rewiring radius (two steps) is the usual RRT* choice.
+    """
+
+    epsilon: float = 0.1
+    n_max: int = 300
+    decision_radius_m: float = 30.0
+    step_m: float = 3.0
+    rewire_radius_m: float = 6.0
+    seed: int | None = 0
+    sampling_radius_m: float | None = None
+    min_path_fraction: float = 0.5
+    min_step_m: float = 0.3
+    entropy_weighting: Literal["length", "node"] = "length"
+    max_iterations_factor: int = 10
+    warm_start: bool = False
+    acquisition: AcquisitionOptions = field(default_factory=AcquisitionOptions)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
+        if self.n_max < 2:
+            raise ValueError(f"n_max must be >= 2, got {self.n_max}")
+        for name in ("decision_radius_m", "step_m", "rewire_radius_m", "min_step_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.min_step_m >= self.step_m:
+            raise ValueError("min_step_m must be smaller than step_m")
+        if not 0.0 <= self.min_path_fraction <= 1.0:
+            raise ValueError(f"min_path_fraction must be in [0, 1], got {self.min_path_fraction}")
+        if self.entropy_weighting not in ("length", "node"):
+            raise ValueError(f"entropy_weighting must be 'length' or 'node', got {self.entropy_weighting!r}")
+        if self.max_iterations_factor < 1:
+            raise ValueError("max_iterations_factor must be >= 1")
+
+
+class InformativeRRTStar:
+    """RRT* informative replanner of the paper (see the module docstring for the algorithm).
+
+    After each `plan`, `last_tree` holds a `TreeSnapshot` of the tree (positions, parents, d, H, h) for
+    tests, plots and logs. Example::
+
+        planner = InformativeRRTStar(ws, RRTStarOptions(n_max=300, seed=0))
+        path = planner.plan((5.0, 5.0), gp, budget_m=400.0)
+        next_path = planner.plan(path.end, gp, budget_m=400.0 - path.length_m)
+    """
+
+    def __init__(self, workspace: Workspace, options: RRTStarOptions | None = None) -> None:
+        self.workspace = workspace
+        self.options = options or RRTStarOptions()
+        self._rng = np.random.default_rng(self.options.seed)
+        self._warm: Tree | None = None
+        self.last_tree: TreeSnapshot | None = None
+
+    def reset(self) -> None:
+        """Forget the warm tree and reseed: the next plans repeat those of a fresh planner."""
+        self._rng = np.random.default_rng(self.options.seed)
+        self._warm = None
+        self.last_tree = None
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Path:
+        """The informative path from `start`, at most min(r, `budget_m`) long (see the module docstring)."""
+        watch = Stopwatch()
+        name = type(self).__name__
+        if not math.isfinite(budget_m):
+            raise PlanningError(f"budget_m must be finite, got {budget_m}")
+        root = self.workspace.check_start(start)
+        if budget_m <= 0.0:
+            self._warm = None
+            return empty_path(root, name, f"budget exhausted ({budget_m:g} m left)", budget_m)
+        ws = self.workspace.reachable_from(root)
+        opts = self.options
+        limit = min(opts.decision_radius_m, float(budget_m))
+        acq = maximise_entropy(ws, belief, self._rng, opts.acquisition)
+        watch.add("acquisition", acq.seconds)
+        watch.add("acquisition_predict", acq.predict_seconds)
+        tree = self._initial_tree(root, limit)
+        self._grow(tree, ws, acq.x_star, limit, watch)
+        with watch("gp_predict"):
+            entropy = entropy_at(belief, tree.xy[: tree.n])
+        with watch("select"):
+            h = self._cumulative_entropy(tree, entropy)
+            best = self._choose(tree, h, limit)
+        self.last_tree = tree.snapshot(entropy, h)
+        x_star = (float(acq.x_star[0]), float(acq.x_star[1]))
+        if best is None:
+            self._warm = None
+            reason = f"no collision-free step of {opts.step_m:g} m from the start (boxed in)"
+            info = PlanInfo(
+                name, tree.n, watch.elapsed(), reason=reason, budget_m=float(budget_m), x_star=x_star
+            )
+            return Path(root.reshape(1, 2), info)
+        idx = tree.path_to(best)
+        self._warm = tree.subtree(best, limit) if opts.warm_start else None
+        points = tree.xy[idx].copy()
+        info = PlanInfo(
+            planner=name,
+            nodes=tree.n,
+            seconds=watch.elapsed(),
+            expected_information=float(h[best] / tree.cost[best]),
+            mean_entropy_nats=length_weighted_mean(points, entropy[idx]),
+            budget_m=float(budget_m),
+            x_star=x_star,
+            timings_s=watch.totals,
+        )
+        path = Path(points, info)
+        logger.debug(
+            "replan from (%.1f, %.1f): %d nodes, path %.1f m, I = %.3f, %.3f s",
+            root[0],
+            root[1],
+            tree.n,
+            path.length_m,
+            path.info.expected_information,
+            path.info.seconds,
+        )
+        return path
+
+    # --- growth --------------------------------------------------------------------------------------
+
+    def _initial_tree(self, root: NDArray[np.float64], limit_m: float) -> Tree:
+        warm = self._warm
+        if warm is not None and np.allclose(warm.xy[0], root, atol=1e-6):
+            pruned = warm.subtree(0, limit_m)
+            pruned.xy[0] = root
+            return pruned
+        return Tree(root, capacity=self.options.n_max + 1)
+
+    def _grow(
+        self, tree: Tree, ws: Workspace, x_star: NDArray[np.float64], limit_m: float, watch: Stopwatch
+    ) -> None:
+        """Add nodes until n_max (or the iteration cap, when the free space around the root is tight)."""
+        opts = self.options
+        rng = self._rng
+        radius = (
+            min(opts.decision_radius_m, limit_m) if opts.sampling_radius_m is None else opts.sampling_radius_m
+        )
+        root = tree.xy[0].copy()
+        samples = np.zeros((0, 2))
+        used = 0
+        r2 = opts.rewire_radius_m**2
+        for _ in range(opts.max_iterations_factor * opts.n_max):
+            if tree.n >= opts.n_max:
+                break
+            if rng.random() < opts.epsilon:
+                target = x_star
+            else:
+                if used == samples.shape[0]:
+                    with watch("sampling"):
+                        samples = self._samples(ws, rng, root, radius)
+                    used = 0
+                target = samples[used]
+                used += 1
+            with watch("nearest_rewire"):
+                xy = tree.xy[: tree.n]
+                d2 = np.einsum("ij,ij->i", xy - target, xy - target)
+                nearest = int(np.argmin(d2))
+                dist = math.sqrt(float(d2[nearest]))
+                if dist < opts.min_step_m:
+                    continue
+                new = xy[nearest] + (target - xy[nearest]) * min(1.0, opts.step_m / dist)
+                dn2 = np.einsum("ij,ij->i", xy - new, xy - new)
+                if float(dn2.min()) < opts.min_step_m**2:
+                    continue
+                near = np.flatnonzero(dn2 <= r2)
+                if near.size == 0:
+                    near = np.array([nearest], dtype=np.intp)
+                dn = np.sqrt(dn2[near])
+            with watch("collision"):
+                free = ws.segments_free(xy[near], np.broadcast_to(new, (near.size, 2)))
+            if not free.any():
+                continue
+            with watch("nearest_rewire"):
+                via = np.where(free, tree.cost[near] + dn, np.inf)
+                k = int(np.argmin(via))
+                cost_new = float(via[k])
+                if cost_new > limit_m + 1e-9:
+                    continue
+                i_new = tree.add(new, int(near[k]), cost_new)
+                better = free & (cost_new + dn < tree.cost[near] - 1e-9)
+                for j, dj in zip(near[better], dn[better], strict=True):
+                    tree.reparent(int(j), i_new, cost_new + float(dj))
+
+    def _samples(
+        self, ws: Workspace, rng: np.random.Generator, root: NDArray[np.float64], radius_m: float
+    ) -> NDArray[np.float64]:
+        """A batch of uniform free targets within `radius_m` of the root (the whole space if too tight)."""
+        batch = 128
+        if math.isfinite(radius_m):
+            try:
+                return ws.sample_free(rng, batch, center=root, radius_m=radius_m)
+            except PlanningError:
+                logger.debug("free space within %.1f m of the root is tight; sampling everywhere", radius_m)
+        return ws.sample_free(rng, batch)
+
+    # --- choice of S ---------------------------------------------------------------------------------
+
+    def _cumulative_entropy(self, tree: Tree, entropy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """h(v) over the tree, parents before children."""
+        order = tree.bfs_order()
+        h = np.zeros(tree.n)
+        parent, xy = tree.parent, tree.xy
+        if self.options.entropy_weighting == "node":
+            h[0] = entropy[0]
+            for v in order[1:]:
+                h[v] = h[parent[v]] + entropy[v]
+            return h
+        child = order[1:]
+        par = parent[child]
+        gain = 0.5 * (entropy[child] + entropy[par]) * np.linalg.norm(xy[child] - xy[par], axis=1)
+        for v, g in zip(child, gain, strict=True):
+            h[v] = h[parent[v]] + g
+        return h
+
+    def _choose(self, tree: Tree, h: NDArray[np.float64], limit_m: float) -> int | None:
+        """S = argmax h / d among nodes at least min_path_fraction * limit away (if any), else all."""
+        if tree.n < 2:
+            return None
+        d = tree.cost[1 : tree.n]
+        score = h[1 : tree.n] / d
+        far = d >= self.options.min_path_fraction * limit_m - 1e-9
+        if far.any():
+            score = np.where(far, score, -np.inf)
+        return 1 + int(np.argmax(score))

@@ -1,0 +1,635 @@
+"""`MavlinkLink`: the autopilot connection as an `async with` object with async telemetry and commands.
+
+In the style of aiomqtt and MAVSDK-Python: `__aenter__` opens the connection, starts the heartbeat and
+watchdog loops and waits for the vehicle's heartbeat; telemetry is read with `async for`; a command that is
+rejected or never acknowledged raises `CommandError` naming the command, its parameters and the result.
+
+    async with MavlinkLink(LinkOptions(url="udpin:127.0.0.1:14550", allow_arm=True)) as link:
+        await link.set_mode("GUIDED")
+        await link.arm()
+        async for fix in link.positions():
+            link.send_position_target(fix.x_m + 10.0, fix.y_m)
+
+Bad input never crashes the link and never reaches a consumer: garbage bytes, messages from another
+system id and implausible position fixes are dropped and counted in `link.stats`.
+
+Watchdog: no heartbeat for `heartbeat_timeout_s` makes the state `lost`; setpoints are then refused (so
+nothing is commanded from stale knowledge) until heartbeats return and the state is `connected` again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import math
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import ClassVar, Literal, Self
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from missiond.clock import Clock, ScaledClock
+from missiond.vehicle import rover
+from missiond.vehicle.errors import (
+    ArmingNotAllowedError,
+    CommandError,
+    ConnectTimeoutError,
+    LinkLostError,
+    ModeChangeError,
+    NotConnectedError,
+)
+from missiond.vehicle.fanout import Fanout
+from missiond.vehicle.geodesy import LocalFrame, deg_to_e7, e7_to_deg, valid_lat_lon
+from missiond.vehicle.options import LinkOptions
+from missiond.vehicle.transport import MavlinkTransport, MavMessage
+from missiond.vehicle.waiting import Pulse, wait_for, wait_until
+
+logger = logging.getLogger(__name__)
+
+LinkState = Literal["closed", "connecting", "connected", "lost"]
+LinkEventKind = Literal["connected", "lost", "restored", "closed"]
+
+_WATCHDOG_PERIOD_S = 0.1
+_UNKNOWN_HEADING_CDEG = 65535
+_MIN_SPEED_FOR_COURSE_MPS = 0.05
+_MAX_PLAUSIBLE_RANGE_M = 100_000.0  # farther than this from the origin is a broken fix, not a mission
+_NON_VEHICLE_TYPES = frozenset(
+    {
+        mavlink2.MAV_TYPE_GCS,
+        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink2.MAV_TYPE_GIMBAL,
+        mavlink2.MAV_TYPE_ADSB,
+    }
+)
+
+
+@dataclass(frozen=True)
+class PositionFix:
+    """Where the boat is: local ENU metres from the mission origin, WGS84, heading and velocity."""
+
+    x_m: float
+    y_m: float
+    lat_deg: float
+    lon_deg: float
+    heading_deg: float
+    """Compass heading [0, 360): where the bow points."""
+    course_deg: float
+    """Course over ground [0, 360) (the heading when nearly still)."""
+    speed_mps: float
+    """Speed over ground."""
+    time_s: float
+    """Mission-clock time of reception."""
+    vehicle_time_ms: int
+    """The autopilot's `time_boot_ms`."""
+
+    @property
+    def xy(self) -> tuple[float, float]:
+        return (self.x_m, self.y_m)
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """One point-sensor reading, tagged with the latest fix's local position.
+
+    `name` is `depth` for DISTANCE_SENSOR (value in metres, positive down), otherwise the
+    NAMED_VALUE_FLOAT name with its value as sent.
+    """
+
+    name: str
+    value: float
+    x_m: float
+    y_m: float
+    time_s: float
+    vehicle_time_ms: int
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the vehicle's last heartbeat said."""
+
+    mode: str
+    custom_mode: int
+    armed: bool
+    system_status: int
+    time_s: float
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """A change of link state: connected, lost (no heartbeat), restored, closed."""
+
+    kind: LinkEventKind
+    time_s: float
+    detail: str = ""
+
+
+@dataclass
+class LinkStats:
+    """Counters of what the link saw and did; `MavlinkLink.stats` returns a copy."""
+
+    messages: int = 0
+    bad_data: int = 0
+    foreign_system: int = 0
+    bad_fixes: int = 0
+    fixes: int = 0
+    sensor_readings: int = 0
+    dropped: int = 0
+    heartbeats: int = 0
+    link_losses: int = 0
+    commands_sent: int = 0
+    commands_rejected: int = 0
+    commands_unacknowledged: int = 0
+    mode_refusals: int = 0
+    setpoints_sent: int = 0
+    setpoints_refused: int = 0
+
+
+class MavlinkLink:
+    """The connection to one autopilot (`target_system`), used inside `async with`."""
+
+    def __init__(self, options: LinkOptions | None = None, clock: Clock | None = None) -> None:
+        self.options = options or LinkOptions()
+        self.clock: Clock = clock or ScaledClock(1.0)
+        self.frame = LocalFrame(
+            self.options.origin_lat_deg, self.options.origin_lon_deg, self.options.origin_alt_m
+        )
+        self._stats = LinkStats()
+        self._state: LinkState = "closed"
+        self._status: VehicleStatus | None = None
+        self._last_fix: PositionFix | None = None
+        self._attitude_yaw_deg: float | None = None
+        self._heartbeat = Pulse()
+        self._acks: dict[int, list[asyncio.Future[int]]] = {}
+        self._in_progress: dict[int, int] = {}  # IN_PROGRESS acks heard, per command
+        q = self.options.queue_size
+        self._positions: Fanout[PositionFix] = Fanout("positions", q)
+        self._readings: Fanout[SensorReading] = Fanout("sensor readings", q)
+        self._events: Fanout[LinkEvent] = Fanout("link events", q)
+        self._messages: Fanout[MavMessage] = Fanout("vehicle messages", max(q, 1024))
+        self._tasks: list[asyncio.Task[None]] = []
+        self._transport = MavlinkTransport(
+            self.options.url,
+            source_system=self.options.source_system,
+            source_component=self.options.source_component,
+            on_message=self._on_message,
+            baud=self.options.baud,
+        )
+
+    # -- lifecycle ----------------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Self:
+        self._state = "connecting"
+        await self._transport.open()
+        loop = asyncio.get_running_loop()
+        self._tasks = [
+            loop.create_task(self._heartbeat_loop(), name="mavlink heartbeat"),
+            loop.create_task(self._watchdog_loop(), name="mavlink watchdog"),
+        ]
+        try:
+            await self._wait_first_heartbeat()
+        except BaseException:
+            await self._close()
+            raise
+        return self
+
+    async def __aexit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self._close()
+
+    async def _wait_first_heartbeat(self) -> None:
+        o = self.options
+        if not await wait_until(
+            self.clock, self._heartbeat, lambda: self._status is not None, o.connect_timeout_s
+        ):
+            raise ConnectTimeoutError(o.url, o.target_system, o.connect_timeout_s)
+        self._set_state("connected", "connected", f"system {o.target_system} on {o.url}")
+
+    async def _close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._tasks = []
+        self._transport.close()
+        if self._state != "closed":
+            self._set_state("closed", "closed", "")
+        for fanout in (self._positions, self._readings, self._events, self._messages):
+            fanout.close()
+        for futures in self._acks.values():
+            for future in futures:
+                future.cancel()
+        self._acks.clear()
+
+    # -- state --------------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    @property
+    def connected(self) -> bool:
+        """True while heartbeats arrive: only then are setpoints sent."""
+        return self._state == "connected"
+
+    @property
+    def status(self) -> VehicleStatus | None:
+        return self._status
+
+    @property
+    def last_fix(self) -> PositionFix | None:
+        return self._last_fix
+
+    @property
+    def stats(self) -> LinkStats:
+        stats = dataclasses.replace(self._stats)
+        stats.dropped = sum(
+            f.dropped for f in (self._positions, self._readings, self._events, self._messages)
+        )
+        return stats
+
+    @property
+    def transport(self) -> MavlinkTransport:
+        return self._transport
+
+    # -- telemetry ----------------------------------------------------------------------------------
+
+    def positions(self) -> AsyncIterator[PositionFix]:
+        """Every valid position fix from now on (implausible ones are counted in `stats.bad_fixes`)."""
+        self._require_open("positions()")
+        return self._positions.subscribe()
+
+    def sensor_readings(self) -> AsyncIterator[SensorReading]:
+        """Point-sensor readings (DISTANCE_SENSOR as depth, or NAMED_VALUE_FLOAT) from now on."""
+        self._require_open("sensor_readings()")
+        return self._readings.subscribe()
+
+    def events(self) -> AsyncIterator[LinkEvent]:
+        """Link state changes from now on: lost, restored, closed."""
+        self._require_open("events()")
+        return self._events.subscribe()
+
+    def messages(self) -> AsyncIterator[MavMessage]:
+        """Every message from the target system (any component), as pymavlink objects: for routing."""
+        self._require_open("messages()")
+        return self._messages.subscribe()
+
+    async def wait_connected(self, timeout_s: float) -> bool:
+        """True once heartbeats arrive (at once if they do), False after `timeout_s` of mission time."""
+        return await wait_until(self.clock, self._heartbeat, lambda: self.connected, timeout_s)
+
+    # -- commands -----------------------------------------------------------------------------------
+
+    async def command_long(self, command: int, *params: float, target_component: int | None = None) -> None:
+        """Send COMMAND_LONG and wait for COMMAND_ACK, retrying; raise `CommandError` unless ACCEPTED."""
+        self._require_open(f"command {_command_name(command)}")
+        o = self.options
+        values = [float(p) for p in params[:7]] + [0.0] * (7 - min(7, len(params)))
+        component = o.target_component if target_component is None else target_component
+        name = _command_name(command)
+        for attempt in range(o.command_retries + 1):
+            future: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+            self._acks.setdefault(command, []).append(future)
+            try:
+                self._transport.send(
+                    self._transport.mav.command_long_encode(
+                        o.target_system, component, command, attempt, *values
+                    )
+                )
+                self._stats.commands_sent += 1
+                result = await self._await_ack(command, future)
+            finally:
+                self._forget_ack(command)
+            if result is None:
+                logger.debug("%s: no ack (attempt %d of %d)", name, attempt + 1, o.command_retries + 1)
+                continue
+            if result == mavlink2.MAV_RESULT_ACCEPTED:
+                return
+            self._stats.commands_rejected += 1
+            result_name = _result_name(result)
+            logger.warning("%s%s rejected: %s", name, tuple(values), result_name)
+            raise CommandError(name, values, result_name)
+        self._stats.commands_unacknowledged += 1
+        logger.warning("%s%s not acknowledged after %d tries", name, tuple(values), o.command_retries + 1)
+        raise CommandError(name, values, "NO_ACK")
+
+    async def _await_ack(self, command: int, future: asyncio.Future[int]) -> int | None:
+        """The ack's result, or None on timeout; an IN_PROGRESS ack restarts the timeout."""
+        while True:
+            heard = self._in_progress.get(command, 0)
+            finished, result = await wait_for(self.clock, future, self.options.command_timeout_s)
+            if finished:
+                return result
+            if self._in_progress.get(command, 0) == heard:
+                return None
+            future = asyncio.get_running_loop().create_future()
+            self._acks.setdefault(command, []).append(future)
+
+    def _forget_ack(self, command: int) -> None:
+        for future in self._acks.pop(command, []):
+            if not future.done():
+                future.cancel()
+
+    async def set_mode(self, mode: str) -> None:
+        """Request a Rover mode (DO_SET_MODE) and wait until the heartbeat reports it."""
+        number = rover.mode_number(mode)
+        status = self._status
+        if status is not None and status.custom_mode == number:
+            return
+        try:
+            await self.command_long(
+                mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number
+            )
+        except CommandError:
+            self._stats.mode_refusals += 1
+            raise
+        timeout = self.options.mode_timeout_s
+        if not await wait_until(self.clock, self._heartbeat, lambda: self._mode_is(number), timeout):
+            self._stats.mode_refusals += 1
+            current = self._status.mode if self._status else "unknown"
+            raise ModeChangeError(mode.upper(), current, timeout)
+        logger.info("mode %s confirmed", mode.upper())
+
+    async def hold(self) -> None:
+        """Abort: switch to HOLD and wait for the heartbeat to confirm it."""
+        await self.set_mode("HOLD")
+
+    async def arm(self) -> None:
+        """Arm, only if `allow_arm` is set; wait for the heartbeat to report armed."""
+        if not self.options.allow_arm:
+            raise ArmingNotAllowedError()
+        await self._set_armed(True)
+
+    async def disarm(self) -> None:
+        await self._set_armed(False)
+
+    async def _set_armed(self, armed: bool) -> None:
+        if self._status is not None and self._status.armed == armed:
+            return
+        await self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0)
+        what = "armed" if armed else "disarmed"
+        ok = await wait_until(
+            self.clock,
+            self._heartbeat,
+            lambda: self._status is not None and self._status.armed == armed,
+            self.options.mode_timeout_s,
+        )
+        if not ok:
+            raise CommandError("MAV_CMD_COMPONENT_ARM_DISARM", [1.0 if armed else 0.0], f"not {what}")
+        logger.info("vehicle %s", what)
+
+    def _mode_is(self, number: int) -> bool:
+        if self._state == "lost":
+            raise LinkLostError(f"mode {rover.mode_name(number)}")
+        return self._status is not None and self._status.custom_mode == number
+
+    # -- setpoints ----------------------------------------------------------------------------------
+
+    def send_position_target(self, x_m: float, y_m: float) -> bool:
+        """Guided position target at local (x, y); False (and nothing sent) when the link is not up."""
+        if not (math.isfinite(x_m) and math.isfinite(y_m)) or not self._may_command():
+            return False
+        lat, lon, _ = self.frame.to_geodetic(x_m, y_m)
+        self._send_target(rover.TYPE_MASK_POSITION, deg_to_e7(lat), deg_to_e7(lon), 0.0, 0.0, 0.0)
+        return True
+
+    def send_velocity_target(self, v_east_mps: float, v_north_mps: float) -> bool:
+        """Guided velocity target over ground (Rover mask 0x0DE7); False when not sent."""
+        if not (math.isfinite(v_east_mps) and math.isfinite(v_north_mps)) or not self._may_command():
+            return False
+        self._send_target(rover.TYPE_MASK_VELOCITY, 0, 0, v_north_mps, v_east_mps, 0.0)
+        return True
+
+    def send_speed_heading(self, speed_mps: float, heading_deg: float) -> bool:
+        """Guided velocity + yaw target (Rover mask 2535): drive at `speed_mps` steering `heading_deg`.
+
+        Rover takes the speed from the velocity's length, the direction of travel from the sign of vx
+        (negative is astern) and the heading from yaw, so the velocity goes in vx alone.
+        """
+        if not (math.isfinite(speed_mps) and math.isfinite(heading_deg)) or not self._may_command():
+            return False
+        yaw = math.radians(_wrap_pi_deg(heading_deg))
+        self._send_target(rover.TYPE_MASK_VELOCITY_YAW, 0, 0, speed_mps, 0.0, yaw)
+        return True
+
+    def _may_command(self) -> bool:
+        if self.connected and self._transport.is_open:
+            return True
+        self._stats.setpoints_refused += 1
+        return False
+
+    def _send_target(self, mask: int, lat_e7: int, lon_e7: int, vx: float, vy: float, yaw_rad: float) -> None:
+        o = self.options
+        message = self._transport.mav.set_position_target_global_int_encode(
+            self._time_boot_ms(),
+            o.target_system,
+            o.target_component,
+            mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mask,
+            lat_e7,
+            lon_e7,
+            0.0,
+            vx,
+            vy,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            yaw_rad,
+            0.0,
+        )
+        self._transport.send(message)
+        self._stats.setpoints_sent += 1
+
+    def send_raw(self, buf: bytes) -> None:
+        """Route a packet from elsewhere (the GCS) to the autopilot unchanged."""
+        self._transport.send_raw(buf)
+
+    # -- loops --------------------------------------------------------------------------------------
+
+    async def _heartbeat_loop(self) -> None:
+        period = 1.0 / self.options.heartbeat_rate_hz
+        while True:
+            self._transport.send(
+                self._transport.mav.heartbeat_encode(
+                    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink2.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE,
+                )
+            )
+            await self.clock.sleep(period)
+
+    async def _watchdog_loop(self) -> None:
+        while True:
+            await self.clock.sleep(_WATCHDOG_PERIOD_S)
+            status = self._status
+            if self._state != "connected" or status is None:
+                continue
+            silence = self.clock.now_s() - status.time_s
+            if silence > self.options.heartbeat_timeout_s:
+                self._stats.link_losses += 1
+                self._set_state("lost", "lost", f"no heartbeat for {silence:.1f} s")
+                self._heartbeat.fire()  # wake waiters so they see the loss
+
+    def _set_state(self, state: LinkState, kind: LinkEventKind, detail: str) -> None:
+        self._state = state
+        log = logger.warning if kind == "lost" else logger.info
+        log("link %s%s", kind, f": {detail}" if detail else "")
+        self._events.publish(LinkEvent(kind, self.clock.now_s(), detail))
+
+    # -- receiving ----------------------------------------------------------------------------------
+
+    def _on_message(self, message: MavMessage) -> None:
+        self._stats.messages += 1
+        kind = message.get_type()
+        if kind == "BAD_DATA":
+            self._stats.bad_data += 1
+            if self._stats.bad_data % 100 == 1:
+                logger.warning("bad MAVLink data (%d so far): %s", self._stats.bad_data, message.reason)
+            return
+        if message.get_srcSystem() != self.options.target_system:
+            self._stats.foreign_system += 1
+            if self._stats.foreign_system % 100 == 1:
+                logger.warning(
+                    "ignored %s from system %d (%d so far)",
+                    kind,
+                    message.get_srcSystem(),
+                    self._stats.foreign_system,
+                )
+            return
+        self._messages.publish(message)
+        handler = self._HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, message)
+
+    def _on_heartbeat(self, message: MavMessage) -> None:
+        if message.get_srcComponent() != self.options.target_component or message.type in _NON_VEHICLE_TYPES:
+            return
+        self._stats.heartbeats += 1
+        armed = bool(message.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        self._status = VehicleStatus(
+            rover.mode_name(message.custom_mode),
+            message.custom_mode,
+            armed,
+            message.system_status,
+            self.clock.now_s(),
+        )
+        if self._state == "lost":
+            self._set_state("connected", "restored", f"mode {self._status.mode}")
+        self._heartbeat.fire()
+
+    def _on_attitude(self, message: MavMessage) -> None:
+        yaw = float(message.yaw)
+        self._attitude_yaw_deg = math.degrees(yaw) % 360.0 if math.isfinite(yaw) else None
+
+    def _on_global_position(self, message: MavMessage) -> None:
+        fix = self._fix_from(message)
+        if fix is None:
+            self._stats.bad_fixes += 1
+            if self._stats.bad_fixes % 50 == 1:
+                logger.warning(
+                    "implausible position fix dropped (%d so far): %s", self._stats.bad_fixes, message
+                )
+            return
+        self._stats.fixes += 1
+        self._last_fix = fix
+        self._positions.publish(fix)
+
+    def _fix_from(self, message: MavMessage) -> PositionFix | None:
+        lat, lon = e7_to_deg(message.lat), e7_to_deg(message.lon)
+        if not valid_lat_lon(lat, lon) or (message.lat == 0 and message.lon == 0):
+            return None
+        if message.hdg != _UNKNOWN_HEADING_CDEG:
+            heading = message.hdg / 100.0
+        elif self._attitude_yaw_deg is not None:
+            heading = self._attitude_yaw_deg
+        else:
+            return None
+        x, y, _ = self.frame.to_local(lat, lon)
+        if not (math.isfinite(x) and math.isfinite(y)) or math.hypot(x, y) > _MAX_PLAUSIBLE_RANGE_M:
+            return None
+        v_north, v_east = message.vx / 100.0, message.vy / 100.0
+        speed = math.hypot(v_north, v_east)
+        course = (
+            math.degrees(math.atan2(v_east, v_north)) % 360.0
+            if speed > _MIN_SPEED_FOR_COURSE_MPS
+            else heading
+        )
+        return PositionFix(
+            x, y, lat, lon, heading % 360.0, course, speed, self.clock.now_s(), message.time_boot_ms
+        )
+
+    def _on_distance_sensor(self, message: MavMessage) -> None:
+        self._publish_reading("depth", message.current_distance / 100.0, message.time_boot_ms)
+
+    def _on_named_value_float(self, message: MavMessage) -> None:
+        name = message.name
+        if isinstance(name, bytes):
+            name = name.decode("ascii", errors="replace")
+        self._publish_reading(name.rstrip("\x00"), float(message.value), message.time_boot_ms)
+
+    def _publish_reading(self, name: str, value: float, vehicle_time_ms: int) -> None:
+        fix = self._last_fix
+        if fix is None or not math.isfinite(value):
+            return
+        self._stats.sensor_readings += 1
+        self._readings.publish(
+            SensorReading(name, value, fix.x_m, fix.y_m, self.clock.now_s(), vehicle_time_ms)
+        )
+
+    def _on_command_ack(self, message: MavMessage) -> None:
+        ours = message.target_system in (0, self.options.source_system) and message.target_component in (
+            0,
+            self.options.source_component,
+        )
+        if not ours:
+            return
+        if message.result == mavlink2.MAV_RESULT_IN_PROGRESS:
+            self._in_progress[message.command] = self._in_progress.get(message.command, 0) + 1
+            return
+        for future in self._acks.get(message.command, []):
+            if not future.done():
+                future.set_result(int(message.result))
+
+    def _on_statustext(self, message: MavMessage) -> None:
+        text = message.text.decode("utf-8", "replace") if isinstance(message.text, bytes) else message.text
+        logger.info("vehicle says: %s", text.rstrip("\x00"))
+
+    _HANDLERS: ClassVar[dict[str, Callable[[MavlinkLink, MavMessage], None]]] = {
+        "HEARTBEAT": _on_heartbeat,
+        "ATTITUDE": _on_attitude,
+        "GLOBAL_POSITION_INT": _on_global_position,
+        "DISTANCE_SENSOR": _on_distance_sensor,
+        "NAMED_VALUE_FLOAT": _on_named_value_float,
+        "COMMAND_ACK": _on_command_ack,
+        "STATUSTEXT": _on_statustext,
+    }
+
+    # -- helpers ------------------------------------------------------------------------------------
+
+    def _time_boot_ms(self) -> int:
+        return int(self.clock.now_s() * 1000.0) & 0xFFFFFFFF
+
+    def _require_open(self, what: str) -> None:
+        if not self._transport.is_open:
+            raise NotConnectedError(what)
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD({command})"
+
+
+def _result_name(result: int) -> str:
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT({result})"
+
+
+def _wrap_pi_deg(angle_deg: float) -> float:
+    return (angle_deg + 180.0) % 360.0 - 180.0

@@ -1,0 +1,250 @@
+"""The SITL's outgoing messages, built from the simulator's state as an ArduPilot Rover boat fills them."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from missiond.vehicle.sitl.autopilot import RoverMode
+from missiond.vehicle.sitl.mission import MissionItem
+from missiond.vehicle.sitl.protocol import MavMessage, mavlink
+from missiond.vehicle.sitl.sensor import FieldSample
+from missiond.vehicle.sitl.simulator import SitlSimulator
+
+# Message ids of the periodic streams, and which REQUEST_DATA_STREAM group each belongs to (ArduPilot's).
+HEARTBEAT = 0
+SYS_STATUS = 1
+GPS_RAW_INT = 24
+ATTITUDE = 30
+LOCAL_POSITION_NED = 32
+GLOBAL_POSITION_INT = 33
+MISSION_CURRENT = 42
+VFR_HUD = 74
+DISTANCE_SENSOR = 132
+NAMED_VALUE_FLOAT = 251
+GPS_GLOBAL_ORIGIN = 49
+AUTOPILOT_VERSION = 148
+HOME_POSITION = 242
+
+STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    2: (SYS_STATUS, GPS_RAW_INT, MISSION_CURRENT),  # MAV_DATA_STREAM_EXTENDED_STATUS
+    6: (GLOBAL_POSITION_INT, LOCAL_POSITION_NED),  # MAV_DATA_STREAM_POSITION
+    10: (ATTITUDE,),  # MAV_DATA_STREAM_EXTRA1
+    11: (VFR_HUD,),  # MAV_DATA_STREAM_EXTRA2
+}
+
+_GUIDED_MODES = (RoverMode.AUTO, RoverMode.GUIDED, RoverMode.RTL, RoverMode.LOITER)
+_SENSORS = 0x01 | 0x02 | 0x04 | 0x20 | 0x8000  # gyro, accel, mag, GPS, motor outputs
+_CAPABILITIES = 0x1 | 0x2 | 0x4 | 0x8 | 0x80 | 0x100 | 0x2000  # mission float/int, param float, command int,
+# set position target local and global, MAVLink 2
+_FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # "4.5.0 official", a plausible Rover
+
+
+def _cdeg(angle_rad: float) -> int:
+    """A compass angle in centidegrees, 0..35999."""
+    return round(math.degrees(angle_rad) * 100.0) % 36000
+
+
+def _e7(angle_deg: float) -> int:
+    return round(angle_deg * 1e7)
+
+
+def heartbeat(sim: SitlSimulator) -> MavMessage:
+    ap = sim.autopilot
+    base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if ap.mode in _GUIDED_MODES:
+        base_mode |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    elif ap.mode == RoverMode.MANUAL:
+        base_mode |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if ap.armed:
+        base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    state = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode, int(ap.mode), state, 3
+    )
+
+
+def sys_status(sim: SitlSimulator) -> MavMessage:
+    del sim
+    return mavlink.MAVLink_sys_status_message(
+        _SENSORS, _SENSORS, _SENSORS, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0
+    )
+
+
+def gps_raw_int(sim: SitlSimulator, obs_lat_lon: tuple[float, float]) -> MavMessage:
+    s, alt_mm = sim.state, round(sim.sitl.origin_alt_m * 1000.0)
+    h_acc_mm = max(10, round(sim.model.position_noise_m * 1000.0))
+    return mavlink.MAVLink_gps_raw_int_message(
+        round(sim.time_s * 1e6),
+        mavlink.GPS_FIX_TYPE_3D_FIX,
+        _e7(obs_lat_lon[0]),
+        _e7(obs_lat_lon[1]),
+        alt_mm,
+        70,
+        120,
+        min(65534, round(s.ground_speed_mps * 100.0)),
+        _cdeg(s.course_rad),
+        12,
+        alt_mm,
+        h_acc_mm,
+        2 * h_acc_mm,
+        50,
+        0,
+        0,
+    )
+
+
+def global_position_int(
+    sim: SitlSimulator, obs_lat_lon: tuple[float, float], heading_rad: float
+) -> MavMessage:
+    s, alt_mm = sim.state, round(sim.sitl.origin_alt_m * 1000.0)
+    return mavlink.MAVLink_global_position_int_message(
+        sim.time_boot_ms,
+        _e7(obs_lat_lon[0]),
+        _e7(obs_lat_lon[1]),
+        alt_mm,
+        0,
+        round(s.vn_mps * 100.0),
+        round(s.ve_mps * 100.0),
+        0,
+        _cdeg(heading_rad),
+    )
+
+
+def local_position_ned(sim: SitlSimulator, obs_xy: tuple[float, float]) -> MavMessage:
+    s = sim.state
+    return mavlink.MAVLink_local_position_ned_message(
+        sim.time_boot_ms, obs_xy[1], obs_xy[0], 0.0, s.vn_mps, s.ve_mps, 0.0
+    )
+
+
+def attitude(sim: SitlSimulator, heading_rad: float) -> MavMessage:
+    yaw = math.atan2(math.sin(heading_rad), math.cos(heading_rad))  # ArduPilot reports yaw in (-π, π]
+    return mavlink.MAVLink_attitude_message(
+        sim.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, sim.state.yaw_rate_radps
+    )
+
+
+def vfr_hud(sim: SitlSimulator, heading_rad: float) -> MavMessage:
+    s = sim.state
+    throttle = round(100.0 * max(0.0, s.surge_mps) / sim.vessel.max_speed_mps)
+    heading_deg = round(math.degrees(heading_rad)) % 360
+    return mavlink.MAVLink_vfr_hud_message(
+        s.ground_speed_mps, s.ground_speed_mps, heading_deg, throttle, sim.sitl.origin_alt_m, 0.0
+    )
+
+
+def mission_current(sim: SitlSimulator) -> MavMessage:
+    total = max(0, len(sim.mission.items) - 1)
+    ap = sim.autopilot
+    if total == 0:
+        state = mavlink.MISSION_STATE_NO_MISSION
+    elif ap.mode == RoverMode.AUTO:
+        state = mavlink.MISSION_STATE_ACTIVE
+    else:
+        state = mavlink.MISSION_STATE_NOT_STARTED
+    return mavlink.MAVLink_mission_current_message(ap.mission_seq, total, state, 0)
+
+
+def home_position(sim: SitlSimulator) -> MavMessage:
+    x_m, y_m = sim.autopilot.home_xy
+    lat, lon, alt = sim.frame.to_geodetic(x_m, y_m)
+    return mavlink.MAVLink_home_position_message(
+        _e7(lat), _e7(lon), round(alt * 1000.0), y_m, x_m, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+        round(sim.time_s * 1e6),
+    )  # fmt: skip
+
+
+def gps_global_origin(sim: SitlSimulator) -> MavMessage:
+    o = sim.sitl
+    return mavlink.MAVLink_gps_global_origin_message(
+        _e7(o.origin_lat_deg), _e7(o.origin_lon_deg), round(o.origin_alt_m * 1000.0), round(sim.time_s * 1e6)
+    )
+
+
+def autopilot_version(sim: SitlSimulator) -> MavMessage:
+    zeros8 = [0] * 8
+    return mavlink.MAVLink_autopilot_version_message(
+        _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, sim.sitl.system_id
+    )
+
+
+def home_item(sim: SitlSimulator) -> MissionItem:
+    """Item 0 of a download: the home position, as ArduPilot reports it."""
+    x_m, y_m = sim.autopilot.home_xy
+    lat, lon, alt = sim.frame.to_geodetic(x_m, y_m)
+    return MissionItem(
+        0, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_NAV_WAYPOINT, x=_e7(lat), y=_e7(lon), z=alt
+    )
+
+
+def mission_item_int(item: MissionItem, target: tuple[int, int], current_seq: int) -> MavMessage:
+    return mavlink.MAVLink_mission_item_int_message(
+        target[0], target[1], item.seq, item.frame, item.command, int(item.seq == current_seq),
+        item.autocontinue, item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z, 0,
+    )  # fmt: skip
+
+
+def mission_item(item: MissionItem, target: tuple[int, int], current_seq: int) -> MavMessage:
+    """The legacy float MISSION_ITEM, for a GCS that asks with MISSION_REQUEST."""
+    frame = {5: 0, 6: 3, 11: 10}.get(item.frame, item.frame)
+    return mavlink.MAVLink_mission_item_message(
+        target[0], target[1], item.seq, frame, item.command, int(item.seq == current_seq),
+        item.autocontinue, item.param1, item.param2, item.param3, item.param4,
+        item.lat_deg, item.lon_deg, item.z, 0,
+    )  # fmt: skip
+
+
+def item_from_message(msg: MavMessage) -> MissionItem:
+    """A MissionItem from MISSION_ITEM_INT or the legacy MISSION_ITEM (float degrees)."""
+    is_int = msg.get_type() == "MISSION_ITEM_INT"
+    x: Any = msg.x
+    y: Any = msg.y
+    if not is_int:
+        x = round(x * 1e7) if math.isfinite(x) else 0
+        y = round(y * 1e7) if math.isfinite(y) else 0
+    frame = int(msg.frame) if is_int else {0: 5, 3: 6, 10: 11}.get(int(msg.frame), int(msg.frame))
+    return MissionItem(
+        seq=int(msg.seq),
+        frame=frame,
+        command=int(msg.command),
+        current=int(msg.current),
+        autocontinue=int(msg.autocontinue),
+        param1=float(msg.param1),
+        param2=float(msg.param2),
+        param3=float(msg.param3),
+        param4=float(msg.param4),
+        x=int(x),
+        y=int(y),
+        z=float(msg.z),
+    )
+
+
+def sensor_message(sim: SitlSimulator, sample: FieldSample) -> MavMessage | None:
+    """DISTANCE_SENSOR (depth = -field, in cm) or NAMED_VALUE_FLOAT; None for a depth out of range."""
+    o = sim.sitl
+    time_ms = round(sample.time_s * 1000.0)
+    if o.sensor_kind == "named_value":
+        return mavlink.MAVLink_named_value_float_message(time_ms, o.sensor_name.encode("ascii"), sample.value)
+    depth_m = -sample.value
+    if not o.sensor_min_depth_m <= depth_m <= o.sensor_max_depth_m:
+        return None
+    variance_cm2 = min(254, round((sim.sensor.noise_sd * 100.0) ** 2))
+    return mavlink.MAVLink_distance_sensor_message(
+        time_ms,
+        round(o.sensor_min_depth_m * 100.0),
+        round(o.sensor_max_depth_m * 100.0),
+        round(depth_m * 100.0),
+        mavlink.MAV_DISTANCE_SENSOR_ULTRASOUND,
+        0,
+        mavlink.MAV_SENSOR_ROTATION_PITCH_270,
+        variance_cm2,
+        0.0,
+        0.0,
+        (0.0, 0.0, 0.0, 0.0),
+        100,
+    )
+
+
+def statustext(severity: int, text: str) -> MavMessage:
+    return mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)

@@ -1,0 +1,181 @@
+"""A pymavlink connection read from the asyncio event loop, speaking MAVLink 2 with our own codec.
+
+`mavutil.mavlink_connection` gives the byte transport for any pymavlink URL (`udpin:`, `udpout:`, `tcp:`,
+`/dev/ttyUSB0,57600`). Parsing and encoding use a MAVLink 2 `MAVLink` object owned here rather than the
+connection's, whose protocol version pymavlink switches globally on the first byte it sees. The socket is
+watched with `loop.add_reader`; a transport without a file descriptor is polled instead.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import struct
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+logger = logging.getLogger(__name__)
+
+MavMessage = Any
+"""A pymavlink message object (pymavlink has no type information)."""
+
+_READ_CHUNK = 4096
+_MAX_READS_PER_WAKEUP = 256
+_POLL_S = 0.01
+_PARSE_ERRORS = (mavlink2.MAVError, struct.error, ValueError, IndexError, TypeError)
+_SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
+
+
+def split_url(url: str) -> tuple[str, int | None]:
+    """(device, baud): a serial URL may carry its baud rate as `/dev/ttyUSB0,57600`."""
+    head, sep, tail = url.rpartition(",")
+    if sep and tail.isdigit() and ":" not in head.split("/")[0]:
+        return head, int(tail)
+    return url, None
+
+
+class MavlinkTransport:
+    """Bytes in and out of one pymavlink connection; every parsed message goes to `on_message`.
+
+    Bad bytes come out as pymavlink `BAD_DATA` messages (robust parsing), so a caller counts them and
+    carries on. `close()` stops reading and closes the connection.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        source_system: int,
+        source_component: int,
+        on_message: Callable[[MavMessage], None],
+        baud: int = 57600,
+    ) -> None:
+        self.url = url
+        self.source_system = source_system
+        self.source_component = source_component
+        self._on_message = on_message
+        self._baud = baud
+        self._conn: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._poller: asyncio.Task[None] | None = None
+        self._reading_fd: int | None = None
+        self.read_errors = 0
+        self.mav: Any = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+
+    async def open(self) -> None:
+        device, baud = split_url(self.url)
+        self._conn = await asyncio.to_thread(
+            mavutil.mavlink_connection,
+            device,
+            baud=baud or self._baud,
+            source_system=self.source_system,
+            source_component=self.source_component,
+        )
+        self.mav.file = self._conn
+        self._loop = asyncio.get_running_loop()
+        fd = getattr(self._conn, "fd", None)
+        if isinstance(fd, int) and fd >= 0:
+            self._loop.add_reader(fd, self._on_readable)
+            self._reading_fd = fd
+        else:
+            self._poller = self._loop.create_task(self._poll(), name=f"mavlink-poll {self.url}")
+        logger.info("opened %s as %d/%d", self.url, self.source_system, self.source_component)
+
+    def close(self) -> None:
+        if self._loop is not None and self._reading_fd is not None:
+            self._loop.remove_reader(self._reading_fd)
+            self._reading_fd = None
+        if self._poller is not None:
+            self._poller.cancel()
+            self._poller = None
+        if self._conn is not None:
+            with contextlib.suppress(OSError):
+                self._conn.close()
+            self._conn = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._conn is not None
+
+    def setup_signing(self, key: bytes, link_id: int) -> None:
+        """Sign everything we send and accept only correctly signed messages (MAVLink 2 signing)."""
+        if len(key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, got {len(key)}")
+        signing = self.mav.signing
+        signing.secret_key = key
+        signing.sign_outgoing = True
+        signing.allow_unsigned_callback = None
+        signing.link_id = link_id
+        signing.timestamp = int(max(0.0, time.time() - _SIGNING_EPOCH_S) * 100_000)
+
+    @property
+    def signing(self) -> bool:
+        return self.mav.signing.secret_key is not None
+
+    def send(self, message: MavMessage) -> None:
+        """Encode as our own component and write (numbered by our sequence counter)."""
+        if self._conn is None:
+            return
+        self.mav.send(message)
+
+    def send_raw(self, buf: bytes) -> None:
+        """Write a packet exactly as received from elsewhere (routing)."""
+        if self._conn is None:
+            return
+        self._conn.write(bytes(buf))
+
+    def forward(self, message: MavMessage) -> None:
+        """Route a message from another system: raw bytes, or re-signed when this link signs."""
+        if not self.signing or message.get_msgId() < 0:
+            self.send_raw(message.get_msgbuf())
+            return
+        mav = self.mav
+        saved = (mav.srcSystem, mav.srcComponent, mav.seq)
+        mav.srcSystem, mav.srcComponent, mav.seq = (
+            message.get_srcSystem(),
+            message.get_srcComponent(),
+            message.get_seq(),
+        )
+        try:
+            buf = message.pack(mav)
+        finally:
+            mav.srcSystem, mav.srcComponent, mav.seq = saved
+        self.send_raw(buf)
+
+    def _on_readable(self) -> None:
+        for _ in range(_MAX_READS_PER_WAKEUP):
+            if not self._read_once():
+                return
+
+    async def _poll(self) -> None:
+        while True:
+            while self._read_once():
+                pass
+            await asyncio.sleep(_POLL_S)
+
+    def _read_once(self) -> bool:
+        """Read and dispatch one chunk; False when nothing was waiting."""
+        if self._conn is None:
+            return False
+        try:
+            data = self._conn.recv(_READ_CHUNK)
+        except OSError as exc:
+            self.read_errors += 1
+            if self.read_errors % 100 == 1:
+                logger.warning("%s: read error %s (%d so far)", self.url, exc, self.read_errors)
+            return False
+        if not data:
+            return False
+        try:
+            messages = self.mav.parse_buffer(bytearray(data)) or []
+        except _PARSE_ERRORS as exc:  # robust parsing catches most; a malformed payload can still escape
+            messages = [mavlink2.MAVLink_bad_data(bytearray(data), f"unparsable: {exc}")]
+        for message in messages:
+            self._on_message(message)
+        return True

@@ -1,0 +1,138 @@
+"""The baselines: RIG-tree, random paths and the lawnmower survey."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from shapely import distance, points
+from shapely.geometry import LineString
+
+from missiond.planning import (
+    Lawnmower,
+    LawnmowerOptions,
+    PlanningError,
+    RandomPlanner,
+    RandomPlannerOptions,
+    RIGTree,
+    RIGTreeOptions,
+    Workspace,
+)
+from missiond.planning.entropy import mean_entropy_along
+from missiond.planning.protocol import Planner
+from tests.planning.beliefs import BumpBelief, ConstantBelief
+
+
+def test_rig_tree_executes_a_prefix_of_its_best_branch(synthetic_ws: Workspace) -> None:
+    """The RIG-tree path is at most execute_fraction of the horizon and collects positive information."""
+    opts = RIGTreeOptions(horizon_m=30.0, execute_fraction=0.5, seed=0)
+    path = RIGTree(synthetic_ws, opts).plan((50.0, 40.0), BumpBelief((70, 30)), 400.0)
+    assert 0.0 < path.length_m <= 15.0 + 1e-9
+    assert path.info.expected_information > 0
+    assert synthetic_ws.path_free(path.waypoints)
+
+
+def test_rig_tree_prefers_the_uncertain_region(synthetic_ws: Workspace) -> None:
+    """Over 8 seeds RIG-tree paths gain more mean entropy than random paths of the same length."""
+    belief = BumpBelief((75.0, 30.0), width_m=8.0)
+    start = (55.0, 35.0)
+    ours, theirs = [], []
+    for seed in range(8):
+        path = RIGTree(synthetic_ws, RIGTreeOptions(seed=seed, execute_fraction=1.0)).plan(
+            start, belief, 400.0
+        )
+        other = RandomPlanner(synthetic_ws, RandomPlannerOptions(horizon_m=path.length_m, seed=seed))
+        ours.append(mean_entropy_along(path.waypoints, belief))
+        theirs.append(mean_entropy_along(other.plan(start, belief, 400.0).waypoints, belief))
+    assert np.mean(ours) > np.mean(theirs)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda ws, seed: RIGTree(ws, RIGTreeOptions(seed=seed)),
+        lambda ws, seed: RandomPlanner(ws, RandomPlannerOptions(seed=seed)),
+    ],
+    ids=["rig_tree", "random"],
+)
+def test_seeded_baselines_repeat_and_differ(
+    synthetic_ws: Workspace, make: Callable[[Workspace, int], Planner]
+) -> None:
+    """Same seed, same path; another seed, another path; reset() repeats the first plan."""
+    belief = BumpBelief((70, 30))
+    a, b, c = make(synthetic_ws, 1), make(synthetic_ws, 1), make(synthetic_ws, 2)
+    pa = a.plan((50.0, 40.0), belief, 400.0)
+    assert np.array_equal(pa.waypoints, b.plan((50.0, 40.0), belief, 400.0).waypoints)
+    assert not np.array_equal(pa.waypoints, c.plan((50.0, 40.0), belief, 400.0).waypoints)
+    a.reset()
+    assert np.array_equal(pa.waypoints, a.plan((50.0, 40.0), belief, 400.0).waypoints)
+
+
+def test_random_path_has_the_full_horizon_in_open_water() -> None:
+    """In an empty workspace a random path is exactly min(horizon, budget) long."""
+    ws = Workspace(bounds_m=(0, 0, 200, 200))
+    planner = RandomPlanner(ws, RandomPlannerOptions(horizon_m=30.0))
+    assert planner.plan((100.0, 100.0), ConstantBelief(1.0), 400.0).length_m == pytest.approx(30.0)
+    assert planner.plan((100.0, 100.0), ConstantBelief(1.0), 7.5).length_m == pytest.approx(7.5)
+
+
+def test_lawnmower_on_an_empty_field_is_the_textbook_pattern() -> None:
+    """Ten 100 m lanes 10 m apart, alternating direction, joined by 10 m turns."""
+    ws = Workspace(bounds_m=(0, 0, 100, 100))
+    path = Lawnmower(ws, LawnmowerOptions(line_spacing_m=10.0)).plan((0.0, 5.0), ConstantBelief(1.0), 1e6)
+    assert path.length_m == pytest.approx(10 * 100 + 9 * 10)
+    ys = np.unique(np.round(path.waypoints[1:, 1], 6))
+    assert ys.tolist() == [5.0 + 10.0 * k for k in range(10)]
+
+
+def test_lawnmower_covers_the_free_space_around_obstacles(synthetic_ws: Workspace) -> None:
+    """The survey is collision-free, within half a spacing of most free points and 1.5 of all."""
+    spacing = 8.0
+    path = Lawnmower(synthetic_ws, LawnmowerOptions(line_spacing_m=spacing)).plan(
+        (5.0, 5.0), ConstantBelief(1.0), 1e6
+    )
+    assert synthetic_ws.path_free(path.waypoints)
+    line = LineString(path.waypoints)
+    probes = synthetic_ws.sample_free(np.random.default_rng(0), 400)
+    d = distance(line, points(probes))
+    assert np.mean(d <= spacing / 2 + 0.5) > 0.9
+    assert d.max() <= 1.5 * spacing
+
+
+def test_lawnmower_heading_rotates_the_lanes() -> None:
+    """At heading 90 degrees the lanes run along y."""
+    ws = Workspace(bounds_m=(0, 0, 60, 60))
+    path = Lawnmower(ws, LawnmowerOptions(line_spacing_m=10.0, heading_deg=90.0)).plan(
+        (5.0, 0.0), ConstantBelief(1.0), 1e6
+    )
+    seg = np.diff(path.waypoints, axis=0)
+    long = seg[np.linalg.norm(seg, axis=1) > 20]
+    assert np.allclose(long[:, 0], 0.0, atol=1e-9)
+
+
+def test_lawnmower_on_swan_is_collision_free_and_truncated(swan_ws: Workspace) -> None:
+    """On the Swan shoreline the survey goes around land and stops at the budget."""
+    start = swan_ws.sample_free(np.random.default_rng(2), 1)[0]
+    path = Lawnmower(swan_ws, LawnmowerOptions(line_spacing_m=40.0)).plan(
+        start, ConstantBelief(1.0), 20_000.0
+    )
+    assert path.length_m == pytest.approx(20_000.0)
+    assert swan_ws.path_free(path.waypoints)
+
+
+@pytest.mark.parametrize("kind", ["rig", "random", "lawnmower"])
+def test_baselines_zero_budget_and_nan_belief(synthetic_ws: Workspace, kind: str) -> None:
+    """Zero budget gives an empty path with a reason; a NaN belief raises PlanningError."""
+    planner: Planner
+    if kind == "rig":
+        planner = RIGTree(synthetic_ws)
+    elif kind == "random":
+        planner = RandomPlanner(synthetic_ws)
+    else:
+        planner = Lawnmower(synthetic_ws)
+    empty = planner.plan((50.0, 40.0), ConstantBelief(1.0), 0.0)
+    assert empty.is_empty
+    assert "budget" in empty.info.reason
+    with pytest.raises(PlanningError, match="NaN"):
+        planner.plan((50.0, 40.0), ConstantBelief(float("nan")), 100.0)

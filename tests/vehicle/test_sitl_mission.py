@@ -1,0 +1,109 @@
+"""The mission protocol over UDP: upload, download, clear, and AUTO following the uploaded waypoints."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from missiond.vehicle.sitl import RoverMode
+from tests.vehicle.conftest import GroundStation, SitlRun, StartSitl
+
+pytestmark = pytest.mark.network
+
+
+def waypoint(run: SitlRun, seq: int, x_m: float, y_m: float, hold_s: float = 0.0) -> Any:
+    lat, lon, _ = run.sim.frame.to_geodetic(x_m, y_m)
+    return M.MAVLink_mission_item_int_message(
+        1, 1, seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1,
+        hold_s, 0.0, 0.0, float("nan"), round(lat * 1e7), round(lon * 1e7), 0.0, 0,
+    )  # fmt: skip
+
+
+async def upload(gcs: GroundStation, items: list[Any]) -> int:
+    """Run the upload handshake as a GCS does; the final MISSION_ACK type."""
+    gcs.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    while True:
+        msg = await gcs.wait_for(("MISSION_REQUEST_INT", "MISSION_ACK"))
+        if msg.get_type() == "MISSION_ACK":
+            return int(msg.type)
+        gcs.mav.send(items[msg.seq])
+
+
+async def download(gcs: GroundStation) -> list[Any]:
+    gcs.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+    count = (await gcs.wait_for("MISSION_COUNT")).count
+    items = []
+    for seq in range(count):
+        gcs.mav.mission_request_int_send(1, 1, seq, M.MAV_MISSION_TYPE_MISSION)
+        items.append(await gcs.wait_for("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s))
+    gcs.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
+    return items
+
+
+def square(run: SitlRun) -> list[Any]:
+    corners = [(0.0, 0.0), (12.0, 0.0), (12.0, 12.0), (0.0, 12.0)]
+    return [waypoint(run, seq, x, y) for seq, (x, y) in enumerate(corners)]
+
+
+async def test_mission_upload_then_download_round_trips(start_sitl: StartSitl) -> None:
+    """Items 1..n come back as uploaded; item 0 comes back as the home position, as on ArduPilot."""
+    async with start_sitl() as run:
+        items = square(run)
+        assert await upload(run.gcs, items) == M.MAV_MISSION_ACCEPTED
+        back = await download(run.gcs)
+        assert len(back) == len(items)
+        fields = ("frame", "command", "x", "y", "z", "param1", "param2", "param3", "autocontinue")
+        for sent, got in zip(items[1:], back[1:], strict=True):
+            assert {f: getattr(got, f) for f in fields} == {f: getattr(sent, f) for f in fields}
+        home = back[0]
+        assert (home.x, home.y) == (round(-32.02 * 1e7), round(115.83 * 1e7))
+
+
+async def test_mission_clear_all_leaves_only_home(start_sitl: StartSitl) -> None:
+    """MISSION_CLEAR_ALL is acknowledged and a download then holds only home."""
+    async with start_sitl() as run:
+        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
+        run.gcs.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+        ack = await run.gcs.wait_for("MISSION_ACK")
+        assert ack.type == M.MAV_MISSION_ACCEPTED
+        assert len(await download(run.gcs)) == 1
+
+
+async def test_mission_upload_refuses_unsupported_items(start_sitl: StartSitl) -> None:
+    """An item with a local frame is refused with MAV_MISSION_UNSUPPORTED_FRAME; the old mission stays."""
+    async with start_sitl() as run:
+        items = square(run)
+        bad = M.MAVLink_mission_item_int_message(
+            1, 1, 1, M.MAV_FRAME_LOCAL_NED, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 10, 10, 0.0, 0
+        )
+        assert await upload(run.gcs, [items[0], bad]) == M.MAV_MISSION_UNSUPPORTED_FRAME
+        assert run.sim.mission.items == []
+        assert run.server.stats.mission_rejected == 1
+
+
+async def test_auto_follows_uploaded_waypoints_and_reports_them(start_sitl: StartSitl) -> None:
+    """Armed, MISSION_START runs AUTO round the square: MISSION_ITEM_REACHED 1, 2, 3 then Mission Complete."""
+    async with start_sitl(clock_mode="scaled:50") as run:
+        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
+        assert await run.gcs.arm() == M.MAV_RESULT_ACCEPTED
+        assert await run.gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+        await run.gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RoverMode.AUTO)
+        reached = []
+        for _ in range(3):
+            reached.append((await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=10.0)).seq)
+        assert reached == [1, 2, 3]
+        await run.gcs.wait_for("STATUSTEXT", lambda m: m.text == "Mission Complete")
+        current = await run.gcs.wait_for("MISSION_CURRENT")
+        assert current.total == 3
+        assert run.sim.model.distance_to_m(0.0, 12.0) < run.sim.sitl.wp_radius_m + 1.0
+
+
+async def test_auto_mode_by_set_mode_runs_the_mission(start_sitl: StartSitl) -> None:
+    """Switching to AUTO by DO_SET_MODE starts the mission at item 1."""
+    async with start_sitl(clock_mode="scaled:50") as run:
+        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
+        assert await run.gcs.arm() == M.MAV_RESULT_ACCEPTED
+        assert await run.gcs.set_mode(RoverMode.AUTO) == M.MAV_RESULT_ACCEPTED
+        assert (await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=10.0)).seq == 1

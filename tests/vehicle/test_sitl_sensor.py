@@ -1,0 +1,91 @@
+"""The point sensor: readings over MAVLink match the field at the reported position within the noise."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from missiond.field import SyntheticField
+from missiond.vehicle.sitl import RoverMode, SitlOptions, SitlSimulator, VesselOptions
+from tests.vehicle.conftest import StartSitl, local_of
+
+NOISE_SD = 0.05
+
+
+async def drive_and_collect(start_sitl: StartSitl, kind: str, sitl: SitlOptions) -> list[tuple[float, float]]:
+    """(reported reading, field at the reported position) pairs while driving across the field."""
+    field = SyntheticField()
+    async with start_sitl(sitl=sitl, field=field) as run:
+        assert await run.gcs.set_mode(RoverMode.GUIDED) == 0
+        assert await run.gcs.arm() == 0
+        run.position_target(40.0, 30.0)
+        positions: dict[int, tuple[float, float]] = {}
+        readings: dict[int, float] = {}
+        while len(readings.keys() & positions.keys()) < 60:
+            msg = await run.gcs.wait_for(("GLOBAL_POSITION_INT", kind))
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                positions[msg.time_boot_ms] = local_of(run.sim, msg)
+            elif kind == "DISTANCE_SENSOR":
+                readings[msg.time_boot_ms] = -msg.current_distance / 100.0
+            else:
+                assert msg.name == "FIELD"
+                readings[msg.time_boot_ms] = msg.value
+    common = sorted(readings.keys() & positions.keys())
+    truth = field.sample(np.array([positions[t] for t in common]))
+    return [(readings[t], float(z)) for t, z in zip(common, truth, strict=True)]
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("kind", ["DISTANCE_SENSOR", "NAMED_VALUE_FLOAT"])
+async def test_sensor_readings_match_the_field_within_noise(start_sitl: StartSitl, kind: str) -> None:
+    """Each reading is within 4 sd (+1 cm rounding) of the field; the errors have about the noise's sd."""
+    sensor_kind = "depth" if kind == "DISTANCE_SENSOR" else "named_value"
+    pairs = await drive_and_collect(
+        start_sitl, kind, SitlOptions(start_x_m=5.0, start_y_m=5.0, sensor_kind=sensor_kind, sensor_noise_sd=NOISE_SD)
+    )
+    errors = [reading - truth for reading, truth in pairs]
+    assert max(abs(e) for e in errors) < 4 * NOISE_SD + 0.01
+    assert statistics.pstdev(errors) == pytest.approx(NOISE_SD, rel=0.35)
+    assert abs(statistics.fmean(errors)) < 3 * NOISE_SD / math.sqrt(len(errors)) + 0.005
+    assert len({round(t, 2) for _, t in pairs}) > 30  # the boat moved over a varying field
+
+
+@pytest.mark.network
+async def test_sensor_rate_is_five_hertz(start_sitl: StartSitl) -> None:
+    """DISTANCE_SENSOR arrives every 200 ms of sim time."""
+    async with start_sitl() as run:
+        first = await run.gcs.wait_for("DISTANCE_SENSOR")
+        second = await run.gcs.wait_for("DISTANCE_SENSOR")
+        third = await run.gcs.wait_for("DISTANCE_SENSOR")
+        assert second.time_boot_ms - first.time_boot_ms == 200
+        assert third.time_boot_ms - second.time_boot_ms == 200
+        assert first.orientation == 25  # MAV_SENSOR_ROTATION_PITCH_270: looking down
+
+
+class HalfLand:
+    """Water (z = -5) east of x = 0, land (NaN) west of it."""
+
+    bounds_m = (-50.0, -50.0, 100.0, 100.0)
+
+    def sample(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        points = np.atleast_2d(xy)
+        return np.where(points[:, 0] >= 0.0, -5.0, np.nan)
+
+
+def test_sensor_sends_nothing_over_land_in_process() -> None:
+    """Driving from x = -10 (land) to 10 (water): no reading west of x = 0, every one east of it."""
+    sitl = SitlOptions(start_x_m=-10.0, start_y_m=0.0, start_heading_deg=90.0, sensor_noise_sd=0.0)
+    sim = SitlSimulator(sitl, VesselOptions(), HalfLand())
+    sim.autopilot.set_mode(RoverMode.GUIDED, sim.time_s)
+    sim.autopilot.arm(True)
+    sim.autopilot.guided_position(10.0, 0.0, sim.time_s)
+    sim.advance(30.0)
+    samples = sim.drain_samples()
+    assert samples and all(s.x_m >= 0.0 and s.value == -5.0 for s in samples)
+    assert sim.sensor.dropped > 10
+    assert sim.sensor.taken == len(samples)
+    assert sim.drain_samples() == []

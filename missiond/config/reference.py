@@ -8,6 +8,7 @@ import json
 from typing import Any, get_type_hints
 
 from missiond.config.schema import MissionConfig
+from missiond.config.validate import format_number
 
 
 def reference_markdown() -> str:
@@ -53,7 +54,9 @@ def _allowed(item: dataclasses.Field[Any]) -> str:
     if low is None and high is None:
         return ""
     left = "(" if item.metadata.get("min_exclusive") else "["
-    return f"{left}{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]"
+    lo = "-inf" if low is None else format_number(low)
+    hi = "inf" if high is None else format_number(high)
+    return f"{left}{lo}, {hi}]"
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ from typing import Literal
 from missiond.clock import ClockSpec
 from missiond.config.errors import InvalidFieldError
 from missiond.config.validate import ranged
+from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
+from missiond.vehicle.sitl.options import SitlOptions, VesselOptions
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/[^:/\s]+:\d{1,5}$")
 
@@ -119,7 +121,11 @@ class WorkspaceSection:
 
 @dataclass(frozen=True)
 class GpSection:
-    """The map: which regressor, how it grows its inducing set, and how it learns hyperparameters."""
+    """The map: which regressor, how it grows its inducing set, and how it learns hyperparameters.
+
+    The prior mean is estimated from the first batch and then fixed; the outputscale starts at that
+    batch's variance and the noise at `initial_noise_fraction` of its standard deviation.
+    """
 
     model: Literal["streaming", "exact", "svgp"] = "streaming"
     update_period_s: float = ranged(10.0, 0.0, 3600.0, open_low=True)
@@ -127,29 +133,36 @@ class GpSection:
     max_inducing: int = ranged(2000, 1, 20000)
     inducing_tolerance: float | None = ranged(None, 0.0, 1.0, open_low=True)
     learn_hyperparameters: bool = True
-    steps_per_update: int = ranged(20, 0, 10000)
+    steps_per_update: int = ranged(10, 0, 10000)
     learning_rate: float = ranged(0.05, 0.0, 10.0, open_low=True)
-    lengthscale_m: tuple[float, float] = ranged((10.0, 10.0), 0.0, 1.0e5, open_low=True)
-    outputscale: float = ranged(1.0, 0.0, 1.0e6, open_low=True)
-    noise_sd: float = ranged(0.1, 0.0, 1.0e3, open_low=True)
+    optimizer: Literal["adam", "lbfgs"] = "adam"
+    initial_lengthscale_m: float = ranged(30.0, 0.0, 1.0e5, open_low=True)
+    initial_noise_fraction: float = ranged(0.1, 0.0, 1.0, open_low=True)
     lengthscale_bounds_m: tuple[float, float] = ranged((1.0, 500.0), 0.0, 1.0e6, open_low=True)
+    noise_sd_bounds: tuple[float, float] = ranged((1.0e-3, 10.0), 0.0, 1.0e3, open_low=True)
+    minibatch_size: int = ranged(256, 1, 100000)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        low, high = self.lengthscale_bounds_m
-        if low >= high:
-            raise InvalidFieldError("lengthscale_bounds_m", f"[{low}, {high}] must have low < high")
+        for name in ("lengthscale_bounds_m", "noise_sd_bounds"):
+            low, high = getattr(self, name)
+            if low >= high:
+                raise InvalidFieldError(name, f"[{low}, {high}] must have low < high")
 
 
 @dataclass(frozen=True)
 class PlannerSection:
-    """The informative planner and the paper's knobs (epsilon, n_max, decision radius r)."""
+    """The informative planner and the paper's knobs (epsilon, n_max, decision radius r).
+
+    The baselines use `decision_radius_m` as their horizon so that all planners are comparable.
+    """
 
     kind: Literal["rrtstar", "rigtree", "random", "lawnmower"] = "rrtstar"
     epsilon: float = ranged(0.1, 0.0, 1.0)
     n_max: int = ranged(300, 2, 100000)
     decision_radius_m: float = ranged(30.0, 0.0, 10000.0, open_low=True)
-    step_m: float = ranged(5.0, 0.0, 1000.0, open_low=True)
+    step_m: float = ranged(3.0, 0.0, 1000.0, open_low=True)
+    rewire_radius_m: float = ranged(6.0, 0.0, 1000.0, open_low=True)
     line_spacing_m: float = ranged(10.0, 0.0, 10000.0, open_low=True)
     replan_at_fraction: float = ranged(0.7, 0.0, 1.0, open_low=True)
     seed: int = 0
@@ -174,4 +187,9 @@ class MissionConfig:
     workspace: WorkspaceSection = dataclasses.field(default_factory=WorkspaceSection)
     gp: GpSection = dataclasses.field(default_factory=GpSection)
     planner: PlannerSection = dataclasses.field(default_factory=PlannerSection)
+    link: LinkOptions = dataclasses.field(default_factory=LinkOptions)
+    guidance: GuidanceOptions = dataclasses.field(default_factory=GuidanceOptions)
+    gcs: GcsOptions = dataclasses.field(default_factory=GcsOptions)
+    sitl: SitlOptions = dataclasses.field(default_factory=SitlOptions)
+    vessel: VesselOptions = dataclasses.field(default_factory=VesselOptions)
     logging: LoggingSection = dataclasses.field(default_factory=LoggingSection)

@@ -134,8 +134,8 @@ def _check_range(field: dataclasses.Field[Any], value: Any, key: str) -> None:
         too_high = high is not None and item > high
         if too_low or too_high:
             left = "(" if open_low else "["
-            lo = "-inf" if low is None else f"{low:g}"
-            hi = "inf" if high is None else f"{high:g}"
+            lo = "-inf" if low is None else format_number(low)
+            hi = "inf" if high is None else format_number(high)
             raise ConfigError(item_key, f"{item!r} is not in {left}{lo}, {hi}]")
 
 
@@ -147,3 +147,10 @@ def ranged(
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
+
+
+def format_number(value: float) -> str:
+    """`1`, `0.5`, `1e-06`, and whole numbers in full (`4294967295`, not `4.29497e+09`)."""
+    if float(value).is_integer() and abs(value) < 1e15:
+        return str(int(value))
+    return f"{value:g}"

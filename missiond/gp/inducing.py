@@ -116,6 +116,7 @@ def extend_inducing(
     target: int,
     tolerance: float | None,
     floor: float,
+    force_prefix: bool = False,
 ) -> InducingSelection:
     r"""Pivoted Cholesky over (old Z_a ∪ batch) that pivots the old inducing inputs first.
 
@@ -125,11 +126,13 @@ def extend_inducing(
     whole means q(u_a) is carried over without a projection loss and the fixed-hyperparameter update
     can extend the old factors instead of refactorising. If Z_a no longer fits (``target`` < |Z_a|, or
     a pivot of ``chol_old`` is below the floor), it falls back to a plain greedy pivoted Cholesky over
-    the union. Indices refer to the stacked array ``[z_old; batch]``.
+    the union, unless ``force_prefix`` (then Z_a is kept whatever its pivots; SVGP, whose q(v) lives on
+    Z_a, uses this). Indices refer to the stacked array ``[z_old; batch]``.
     """
     p = z_old.shape[0]
     diag = np.diag(chol_old)
-    if target < p or float(np.min(diag * diag)) < floor * variance:
+    weak = float(np.min(diag * diag)) < floor * variance and not force_prefix
+    if target < p or weak:
         union = np.concatenate([z_old, batch], axis=0)
         return pivoted_cholesky(union, kern, variance, target, tolerance, floor)
     V = scipy.linalg.solve_triangular(chol_old, kern(z_old, batch), lower=True, check_finite=False)

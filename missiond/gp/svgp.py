@@ -87,11 +87,10 @@ class SVGP:
         L, _ = robust_cholesky(
             to_tensor(kern(self._z, self._z)), h.outputscale, o.jitter, o.max_jitter, "K_uu"
         )
-        sel = extend_inducing(self._z, to_numpy(L), xc, kern, h.outputscale, target, None, o.inducing_floor)
-        if not sel.kept_prefix:  # keep q(v) meaningful: never drop old inducing inputs
-            p = self._z.shape[0]
-            return InducingSelection(np.arange(p, dtype=np.int64), sel.stop_reason, sel.max_residual, True)
-        return sel
+        # q(v) lives on Z: never drop an old inducing input (target >= |Z| above)
+        return extend_inducing(
+            self._z, to_numpy(L), xc, kern, h.outputscale, target, None, o.inducing_floor, force_prefix=True
+        )
 
     def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
         """Store the batch, grow Z, take minibatch steps; atomic on failure."""

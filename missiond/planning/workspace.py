@@ -38,6 +38,7 @@ from shapely.geometry import Point, Polygon, box, shape
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import nearest_points
 
+from missiond.field import RasterField, load_raster
 from missiond.planning.errors import PlanningError
 from missiond.planning.occupancy import OccupancyGrid
 
@@ -144,7 +145,7 @@ class Workspace:
     @classmethod
     def from_raster(
         cls,
-        source: str | os.PathLike[str] | Any,
+        source: str | os.PathLike[str] | RasterField,
         clearance_m: float = 0.0,
         *,
         window_m: Bounds | None = None,
@@ -159,8 +160,6 @@ class Workspace:
         simplified by `simplify_m` (default half a cell) and dilated by that much more than
         `clearance_m`, so the simplification never brings the hull closer to land.
         """
-        from missiond.field import RasterField, load_raster
-
         field = source if isinstance(source, RasterField) else load_raster(os.fspath(source), window_m)
         if isinstance(source, RasterField) and window_m is not None:
             field = field.cropped(window_m)

@@ -19,7 +19,7 @@ from typing import Any, Protocol
 import pytest
 
 os.environ["MAVLINK20"] = "1"  # ground stations speak MAVLink 2 from the first packet, as the SITL does
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 from missiond.clock import ClockSpec, LockstepClock, ScaledClock, make_clock
 from missiond.field import SyntheticField
@@ -139,9 +139,12 @@ class SitlRun:
             velocity.get("yaw", 0.0), 0.0,
         )  # fmt: skip
 
-
     async def keep_sending(
-        self, send: Callable[[], None], until: Callable[[Any], bool], kind: str = "VFR_HUD", limit_s: float = 30.0
+        self,
+        send: Callable[[], None],
+        until: Callable[[Any], bool],
+        kind: str = "VFR_HUD",
+        limit_s: float = 30.0,
     ) -> Any:
         """Call `send` every sim second (as a guided client must) until a `kind` message meets `until`."""
         deadline_s = self.sim.time_s + limit_s

@@ -30,7 +30,8 @@ from missiond.clock import ScaledClock
 from missiond.field import SyntheticField
 from missiond.vehicle.sitl import SitlOptions, VesselOptions, run_sitl
 
-url, scale, sitl_kw, vessel_kw = sys.argv[1], float(sys.argv[2]), json.loads(sys.argv[3]), json.loads(sys.argv[4])
+url, scale = sys.argv[1], float(sys.argv[2])
+sitl_kw, vessel_kw = json.loads(sys.argv[3]), json.loads(sys.argv[4])
 vessel_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in vessel_kw.items()}
 logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
 
@@ -38,7 +39,8 @@ async def main():
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         asyncio.get_running_loop().add_signal_handler(sig, stop.set)
-    await run_sitl(SitlOptions(**sitl_kw), VesselOptions(**vessel_kw), SyntheticField(), ScaledClock(scale), url, stop)
+    sitl, vessel = SitlOptions(**sitl_kw), VesselOptions(**vessel_kw)
+    await run_sitl(sitl, vessel, SyntheticField(), ScaledClock(scale), url, stop)
 
 asyncio.run(main())
 """

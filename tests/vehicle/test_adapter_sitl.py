@@ -62,9 +62,7 @@ async def test_follow_square_cross_track_below_1m(
         record_property("cross_track_converged_max_m", round(worst, 3))
         record_property("cross_track_converged_rms_m", round(rms, 3))
         record_property("cross_track_overall_max_m", round(overall, 3))
-        print(
-            f"current {current_mps}: converged max {worst:.3f} m, rms {rms:.3f} m, overall max {overall:.3f} m"
-        )
+        print(f"current {current_mps}: converged max {worst:.3f} m, rms {rms:.3f} m, max {overall:.3f} m")
         assert len({r.waypoint_index for r in converged}) == 4
         assert worst < 1.0
         assert follower.progress.travelled_m > 3.5 * SIDE_M

@@ -77,13 +77,16 @@ async def test_run_sitl_follows_a_lockstep_clock() -> None:
     clock = LockstepClock()
     stop = asyncio.Event()
     task = asyncio.create_task(
-        run_sitl(SitlOptions(), VesselOptions(), SyntheticField(), clock, f"udpout:127.0.0.1:{gcs.port}", stop)
+        run_sitl(
+            SitlOptions(), VesselOptions(), SyntheticField(), clock, f"udpout:127.0.0.1:{gcs.port}", stop
+        )
     )
     try:
         await gcs.wait_for("HEARTBEAT")
         for _ in range(40):
             clock.advance(0.25)
-            await gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= round(clock.now_s() * 1000))
+            now_ms = round(clock.now_s() * 1000)  # positions go out every 100 ms of sim time
+            await gcs.wait_for("GLOBAL_POSITION_INT", lambda m, t=now_ms: m.time_boot_ms > t - 100)
         assert clock.now_s() == pytest.approx(10.0)
         late = [m.time_boot_ms for m in gcs.history if m.get_type() == "GLOBAL_POSITION_INT"]
         assert max(late) == 10_000

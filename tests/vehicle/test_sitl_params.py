@@ -13,7 +13,7 @@ pytestmark = pytest.mark.network
 
 
 def name_of(msg: object) -> str:
-    raw = getattr(msg, "param_id")
+    raw = msg.param_id
     return (raw.decode() if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
 
 

@@ -55,7 +55,9 @@ async def test_time_boot_follows_sim_time(start_sitl: StartSitl) -> None:
     """On a 20x clock, time_boot_ms advances about 20 times faster than the wall clock."""
     async with start_sitl(clock_mode="scaled:20") as run:
         first = await run.gcs.wait_for("GLOBAL_POSITION_INT")
-        later = await run.gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= first.time_boot_ms + 10_000)
+        later = await run.gcs.wait_for(
+            "GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= first.time_boot_ms + 10_000
+        )
         assert later.time_boot_ms - first.time_boot_ms < 12_000
         assert run.sim.time_s == pytest.approx(run.clock.now_s(), abs=1.0)
 

@@ -38,10 +38,12 @@ async def test_garbage_datagrams_are_counted_and_survived(start_sitl: StartSitl)
         payloads = [rng.bytes(int(n)) for n in rng.integers(1, 300, 200)]
         payloads += [good[:7], corrupt, b"\xfd" * 40, b"\xfe\x09"]
         with raw_socket() as sock:
-            for payload in payloads:
-                sock.sendto(payload, run.server.local_address)
+            for start in range(0, len(payloads), 20):  # in batches, so no socket buffer overflows
+                for payload in payloads[start : start + 20]:
+                    sock.sendto(payload, run.server.local_address)
+                sent = min(start + 20, len(payloads))
+                await run.gcs.wait_for("HEARTBEAT", lambda m, n=sent: run.server.stats.rx_datagrams >= n)
         expected = sum(len(p) for p in payloads)
-        await run.gcs.wait_for("HEARTBEAT", lambda m: run.server.stats.rx_datagrams >= len(payloads))
         # A random datagram may by chance hold a valid packet; practically none do.
         assert run.server.stats.rx_bad_bytes >= expected - 100
         assert run.server.peer == ("127.0.0.1", run.gcs.port)  # garbage never steals the link
@@ -53,8 +55,7 @@ async def test_valid_packet_after_garbage_in_one_datagram_is_parsed(start_sitl: 
     async with start_sitl() as run:
         cmd = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         packet = Codec(255, 190).encode(cmd)
-        with raw_socket() as sock:
-            sock.sendto(b"\x00junk\xfd\x01" + packet, run.server.local_address)
+        run.gcs.conn.write(b"\x00junk\xfd\x01" + packet)  # from the ground station's own socket
         await run.gcs.wait_for("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert run.server.stats.rx_bad_bytes == 7
 
@@ -76,7 +77,9 @@ async def test_messages_claiming_our_system_id_are_ignored(start_sitl: StartSitl
     async with start_sitl() as run:
         impostor = GroundStation(source_system=1)
         try:
-            packet = impostor.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            packet = impostor.mav.command_long_encode(
+                1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+            )
             with raw_socket() as sock:
                 sock.sendto(Codec(1, 1).encode(packet), run.server.local_address)
             await run.gcs.wait_for("HEARTBEAT", lambda m: run.server.stats.rx_own_system == 1)

@@ -45,7 +45,9 @@ async def test_sensor_readings_match_the_field_within_noise(start_sitl: StartSit
     """Each reading is within 4 sd (+1 cm rounding) of the field; the errors have about the noise's sd."""
     sensor_kind = "depth" if kind == "DISTANCE_SENSOR" else "named_value"
     pairs = await drive_and_collect(
-        start_sitl, kind, SitlOptions(start_x_m=5.0, start_y_m=5.0, sensor_kind=sensor_kind, sensor_noise_sd=NOISE_SD)
+        start_sitl,
+        kind,
+        SitlOptions(start_x_m=5.0, start_y_m=5.0, sensor_kind=sensor_kind, sensor_noise_sd=NOISE_SD),
     )
     errors = [reading - truth for reading, truth in pairs]
     assert max(abs(e) for e in errors) < 4 * NOISE_SD + 0.01

@@ -2,7 +2,7 @@
 
 The SITL speaks MAVLink 2 with the generated `ardupilotmega` dialect. Every UDP datagram is parsed with a
 fresh parser, so garbage in one datagram can never corrupt the next; bytes that do not form a valid
-packet (bad CRC, unknown framing, truncated) are counted as bad.
+packet of the dialect (bad CRC, unknown message id, truncated) are counted as bad.
 """
 
 from __future__ import annotations
@@ -44,16 +44,53 @@ class Codec:
 
     @staticmethod
     def decode(datagram: bytes) -> tuple[list[MavMessage], int]:
-        """The valid messages in one datagram, and how many of its bytes were not part of one."""
-        parser: Any = ardupilotmega.MAVLink(None)
-        parser.robust_parsing = True
-        try:
-            parsed = parser.parse_buffer(datagram) or []
-        except ardupilotmega.MAVError:
-            return [], len(datagram)
-        messages = [m for m in parsed if m.get_type() not in ("BAD_DATA", "BAD_SIGNATURE")]
-        good = sum(len(m.get_msgbuf()) for m in messages)
-        return messages, max(0, len(datagram) - good)
+        """The valid messages in one datagram, and how many of its bytes were not part of one.
+
+        pymavlink drops a whole bogus frame when a stray start byte precedes a real packet, losing the
+        packet; so after a failure this resynchronises at the next start byte (0xFD or 0xFE), trying at
+        most `MAX_RESYNC` of them per datagram.
+        """
+        messages: list[MavMessage] = []
+        good = attempts = 0
+        offset = _next_start(datagram, 0)
+        while offset >= 0 and attempts < MAX_RESYNC:
+            attempts += 1
+            found = _leading_messages(datagram[offset:])
+            if not found:
+                offset = _next_start(datagram, offset + 1)
+                continue
+            size = sum(len(m.get_msgbuf()) for m in found)
+            messages.extend(found)
+            good += size
+            offset = _next_start(datagram, offset + size)
+        return messages, len(datagram) - good
+
+
+MAX_RESYNC = 64
+
+
+def _next_start(data: bytes, offset: int) -> int:
+    """The index of the next MAVLink 1 or 2 start byte at or after `offset`, or -1."""
+    starts = [i for i in (data.find(b"\xfd", offset), data.find(b"\xfe", offset)) if i >= 0]
+    return min(starts) if starts else -1
+
+
+def _leading_messages(data: bytes) -> list[MavMessage]:
+    """The valid messages at the very start of `data`, up to the first bad byte."""
+    parser: Any = ardupilotmega.MAVLink(None)
+    parser.robust_parsing = True
+    try:
+        parsed = parser.parse_buffer(data) or []
+    except ardupilotmega.MAVError:
+        return []
+    leading = []
+    # Bad data has id -1; an id outside the dialect comes back as MAVLink_unknown (id -2) with its CRC
+    # unchecked, since pymavlink has no CRC_EXTRA for it, so random bytes often pass as one: both are bad.
+    for message in parsed:
+        if message.get_msgId() < 0:
+            break
+        leading.append(message)
+    return leading
 
 
 UdpMode = Literal["udpout", "udpin"]

@@ -35,6 +35,9 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 
 _GUIDED_MODES = (RoverMode.AUTO, RoverMode.GUIDED, RoverMode.RTL, RoverMode.LOITER)
 _SENSORS = 0x01 | 0x02 | 0x04 | 0x20 | 0x8000  # gyro, accel, mag, GPS, motor outputs
+# Healthy also carries GEOFENCE and AHRS, as ArduPilot sets them with no fence breached (else MAVProxy
+# announces "fence breach").
+_HEALTHY = _SENSORS | 0x100000 | 0x200000
 _CAPABILITIES = 0x1 | 0x2 | 0x4 | 0x8 | 0x80 | 0x100 | 0x2000  # mission float/int, param float, command int,
 # set position target local and global, MAVLink 2
 _FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # "4.5.0 official", a plausible Rover
@@ -67,7 +70,7 @@ def heartbeat(sim: SitlSimulator) -> MavMessage:
 def sys_status(sim: SitlSimulator) -> MavMessage:
     del sim
     return mavlink.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, _SENSORS, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0
+        _SENSORS, _SENSORS, _HEALTHY, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0
     )
 
 

@@ -1,0 +1,86 @@
+"""Link watchdog against the SITL: a frozen or restarted autopilot is reported lost, then followed again."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Callable
+
+import pytest
+
+from missiond.clock import ScaledClock
+from missiond.vehicle.adapter import PathFollower
+from missiond.vehicle.link import LinkEvent, MavlinkLink
+from missiond.vehicle.options import GuidanceOptions, LinkOptions
+from tests.vehicle.link_support import SCALE, SitlProcess, eventually, free_udp_port, start_sitl
+
+__all__ = ["start_sitl"]
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+OUTAGE_S = 5.0
+"""How long the SITL stays silent (wall seconds), as the issue asks."""
+
+
+async def _next_event(events: AsyncIterator[LinkEvent], kind: str, timeout_s: float) -> LinkEvent:
+    async with asyncio.timeout(timeout_s):
+        async for event in events:
+            if event.kind == kind:
+                return event
+    raise AssertionError(f"link events ended before {kind!r}")
+
+
+async def _follow_north(link: MavlinkLink, follower: PathFollower) -> None:
+    fix = await anext(link.positions())
+    await follower.start([fix.xy, (fix.x_m, fix.y_m + 1000.0)])
+    await eventually(
+        lambda: link.last_fix is not None and link.last_fix.speed_mps > 0.5, 10.0, "the boat to move"
+    )
+
+
+async def test_frozen_sitl_is_lost_then_resumed(start_sitl: Callable[..., SitlProcess]) -> None:
+    """SIGSTOP for 5 s: `lost` within the heartbeat timeout, no setpoint while lost, following resumes."""
+    port = free_udp_port()
+    sitl = start_sitl(port)
+    clock = ScaledClock(SCALE)
+    options = LinkOptions(url=f"udpin:127.0.0.1:{port}", allow_arm=True, connect_timeout_s=100.0)
+    async with MavlinkLink(options, clock) as link, PathFollower(link, GuidanceOptions(), clock) as follower:
+        events = link.events()
+        await _follow_north(link, follower)
+        sitl.freeze()
+        lost = await _next_event(events, "lost", 5.0)
+        assert "no heartbeat" in lost.detail
+        assert link.state == "lost"
+        sent_when_lost = link.stats.setpoints_sent
+        await asyncio.sleep(OUTAGE_S)  # the outage itself, not a synchronisation
+        assert link.stats.setpoints_sent == sent_when_lost
+        sitl.thaw()
+        await _next_event(events, "restored", 5.0)
+        await eventually(lambda: link.stats.setpoints_sent > sent_when_lost + 10, 5.0, "setpoints again")
+        await eventually(lambda: link.last_fix is not None and link.last_fix.speed_mps > 0.5, 10.0, "motion")
+        assert follower.state == "following"
+        assert link.stats.link_losses == 1
+
+
+async def test_restarted_sitl_is_lost_then_taken_back(start_sitl: Callable[..., SitlProcess]) -> None:
+    """Kill the SITL, restart it on the same port 5 s later: the follower re-arms, re-enters GUIDED, goes on."""
+    port = free_udp_port()
+    sitl = start_sitl(port)
+    clock = ScaledClock(SCALE)
+    options = LinkOptions(url=f"udpin:127.0.0.1:{port}", allow_arm=True, connect_timeout_s=100.0)
+    async with MavlinkLink(options, clock) as link, PathFollower(link, GuidanceOptions(), clock) as follower:
+        events = link.events()
+        await _follow_north(link, follower)
+        sitl.stop()
+        await _next_event(events, "lost", 5.0)
+        await asyncio.sleep(OUTAGE_S)  # the outage itself, not a synchronisation
+        start_sitl(port)
+        restored = await _next_event(events, "restored", 20.0)
+        assert restored.detail == "mode HOLD"  # a fresh autopilot starts disarmed in HOLD
+
+        def taken_back() -> bool:
+            status = link.status
+            return status is not None and status.armed and status.mode == "GUIDED"
+
+        await eventually(taken_back, 10.0, "armed and GUIDED again")
+        await eventually(lambda: link.last_fix is not None and link.last_fix.speed_mps > 0.5, 10.0, "motion")
+        assert follower.state == "following"

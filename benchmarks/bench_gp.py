@@ -191,7 +191,7 @@ def inducing_grid(m: int) -> FloatArray:
 def run_micro(cfg: Config) -> Result:
     """The m = m_micro timings: learned update, bound + gradient, fixed update, GPyTorch, floor."""
     warm_up()
-    x, y, grid, truth = samples(cfg.n_total)
+    x, y, _, _ = samples(cfg.n_total)
     res = Result(f"micro m={cfg.m_micro}")
     z = inducing_grid(cfg.m_micro)
     h = Hyperparameters((30.0, 30.0), float(np.var(y)), NOISE_SD_M, float(np.mean(y)))
@@ -215,7 +215,8 @@ def run_micro(cfg: Config) -> Result:
     rep = learned.update(xb, yb, learn=True)
     res.extra["learned_update_s"] = rep.seconds
     res.extra["learned_steps"] = rep.steps
-    assert gp._post is not None and gp._origin is not None
+    assert gp._post is not None
+    assert gp._origin is not None
     old = OldSummary.of(gp._post)
     X = torch.as_tensor(xb - gp._origin)
     Y = torch.as_tensor(yb - h.mean)
@@ -224,11 +225,14 @@ def run_micro(cfg: Config) -> Result:
     def bound_grad() -> None:
         raw.raw.grad = None
         ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-        online_bound(X, Y, old.post.z, ls, os, sd, old, gp.options.jitter_policy(), True).value.backward()
+        value = online_bound(X, Y, old.post.z, ls, os, sd, old, gp.options.jitter_policy(), True).value
+        value.backward()  # type: ignore[no-untyped-call]
 
     res.extra["bound_grad_s"] = median_time(bound_grad, 3)
     res.extra["floor_s"] = median_time(lambda: floor(old, X, h), 5)
-    res.extra["gpytorch_iter_s"] = gpytorch_iteration(x - gp._origin, y, z - gp._origin, h, cfg.gpytorch_iters)
+    res.extra["gpytorch_iter_s"] = gpytorch_iteration(
+        x - gp._origin, y, z - gp._origin, h, cfg.gpytorch_iters
+    )
     res.peak_rss_mb = rss_mb()
     return res
 
@@ -238,7 +242,10 @@ def floor(old: OldSummary, X: torch.Tensor, h: Hyperparameters) -> None:
     from missiond.gp.kernel import rbf
 
     with torch.no_grad():
-        ls, os = torch.tensor(h.lengthscale_m, dtype=torch.float64), torch.tensor(h.outputscale, dtype=torch.float64)
+        ls, os = (
+            torch.tensor(h.lengthscale_m, dtype=torch.float64),
+            torch.tensor(h.outputscale, dtype=torch.float64),
+        )
         B = torch.linalg.solve_triangular(old.post.L_K, rbf(old.post.z, X, ls, os), upper=False)
         L = torch.linalg.cholesky(old.post.L_D @ old.post.L_D.mT + B @ B.mT)
         torch.linalg.solve_triangular(L, B.sum(1, keepdim=True), upper=False)
@@ -297,7 +304,9 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     print(f"missiond.gp benchmark: n = {cfg.n_total}, steps per learning update = {cfg.steps}, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads")  # fmt: skip
-    print("Contains data from Department of Transport WA (Swan-Canning Multibeam Survey SC2010), CC BY 4.0.\n")
+    print(
+        "Contains data from Department of Transport WA (Swan-Canning Multibeam Survey SC2010), CC BY 4.0.\n"
+    )
     names = ["StreamingSGP ratio", "StreamingSGP tolerance", "ExactGP", "SVGP"]
     results = []
     for name in names:
@@ -326,8 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     exact = next(r for r in results if r.name == "ExactGP")
     ratio = next(r for r in results if r.name == "StreamingSGP ratio")
     n_last = cfg.checkpoints[-1]
-    goals = [
-        ("ExactGP update / StreamingSGP update (n=%d, m=%d) >= 20" % (n_last, m),
+    goals: list[tuple[str, float, Callable[[float], bool]]] = [
+        (f"ExactGP update / StreamingSGP update (n={n_last}, m={m}) >= 20",
          exact.update_s[n_last] / e["learned_update_s"], lambda v: v >= 20.0),
         ("StreamingSGP RMSE / ExactGP RMSE <= 1.1", ratio.rmse_m / exact.rmse_m, lambda v: v <= 1.1),
         ("GPyTorch SGPR iteration / bound+gradient >= 10", e["gpytorch_iter_s"] / e["bound_grad_s"],

@@ -11,6 +11,7 @@ import asyncio
 import re
 import time
 from dataclasses import dataclass
+from collections.abc import Awaitable
 from typing import Literal, Protocol
 
 ClockKind = Literal["realtime", "scaled", "lockstep"]
@@ -49,7 +50,7 @@ class Clock(Protocol):
 
     def now_s(self) -> float: ...
 
-    async def sleep(self, duration_s: float) -> None: ...
+    def sleep(self, duration_s: float) -> Awaitable[None]: ...
 
 
 class ScaledClock:
@@ -64,8 +65,8 @@ class ScaledClock:
     def now_s(self) -> float:
         return (time.monotonic() - self._start) * self.scale
 
-    async def sleep(self, duration_s: float) -> None:
-        await asyncio.sleep(max(0.0, duration_s) / self.scale)
+    def sleep(self, duration_s: float) -> Awaitable[None]:
+        return asyncio.sleep(max(0.0, duration_s) / self.scale)
 
 
 class LockstepClock:
@@ -83,12 +84,16 @@ class LockstepClock:
     def now_s(self) -> float:
         return self._now_s
 
-    async def sleep(self, duration_s: float) -> None:
-        loop = asyncio.get_running_loop()
-        future: asyncio.Future[None] = loop.create_future()
+    def sleep(self, duration_s: float) -> Awaitable[None]:
+        """A future that resolves once time reaches now + duration_s.
+
+        The deadline is registered at the call, not when the awaitable first runs, so a sleep wrapped in
+        a task cannot miss an `advance` that happens before the task starts.
+        """
+        future: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._counter += 1
         self._sleepers.append((self._now_s + max(0.0, duration_s), self._counter, future))
-        await future
+        return future
 
     def advance(self, duration_s: float) -> None:
         """Move time forward and wake every sleeper whose deadline has passed."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
+import sys
+from pathlib import Path
 from typing import Any, get_type_hints
 
 from missiond.config.schema import MissionConfig
@@ -59,5 +61,19 @@ def _allowed(item: dataclasses.Field[Any]) -> str:
     return f"{left}{lo}, {hi}]"
 
 
+START, END = "<!-- config-reference:start -->\n", "<!-- config-reference:end -->"
+
+
+def update_readme(path: Path) -> None:
+    """Replace the README's reference section (between the markers) with the generated one."""
+    text = path.read_text()
+    head, rest = text.split(START, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(head + START + reference_markdown() + END + tail)
+
+
 if __name__ == "__main__":
-    print(reference_markdown(), end="")
+    if len(sys.argv) > 1:
+        update_readme(Path(sys.argv[1]))
+    else:
+        print(reference_markdown(), end="")

@@ -134,9 +134,8 @@ def online_bound(
         p = z_a.shape[0]
         if prefix:
             c = c + K_bb[:, :p] @ old.eta + torch.nn.functional.pad(j_b * old.eta, (0, m - p))
-            L_aa = L_b[:p, :p]
-            Q = L_aa.mT @ (old.M @ L_aa)
-            D = D + torch.nn.functional.pad(Q, (0, m - p, 0, m - p))
+            Q: torch.Tensor = _Congruence.apply(L_b[:p, :p], old.M)  # type: ignore[no-untyped-call]
+            D = D + (Q if p == m else torch.nn.functional.pad(Q, (0, m - p, 0, m - p)))
             value = value + old.const
         else:
             # jittered prior throughout: u at a point shared by Z_a and Z_b is one variable
@@ -150,7 +149,9 @@ def online_bound(
             trace = (old.M * K_aa).sum() - (AM * A_a).sum()
             value = value + old.const - 0.5 * trace
     D = 0.5 * (D + D.mT)
-    L_D, j_D = robust_cholesky(D, 1.0, 0.0, jitter.maximum, "D (posterior precision, whitened)")
+    L_D, j_D = robust_cholesky(
+        D, float(D.detach().diagonal().max()), 0.0, jitter.maximum, "D (posterior precision, whitened)"
+    )
     g = tri_solve(L_D, tri_solve(L_b, c))
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
     return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
@@ -209,7 +210,9 @@ def extend_posterior(
         D[p:, p:] = torch.eye(k, dtype=x.dtype)
     D = D + A_f @ A_f.mT
     D = 0.5 * (D + D.mT)
-    L_D, j_D = robust_cholesky(D, 1.0, 0.0, jitter.maximum, "D (posterior precision, whitened)")
+    L_D, j_D = robust_cholesky(
+        D, float(D.detach().diagonal().max()), 0.0, jitter.maximum, "D (posterior precision, whitened)"
+    )
     rhs = A_f @ y / noise_sd
     rhs[:p] += pa.L_D @ pa.g
     g = tri_solve(L_D, rhs)
@@ -217,6 +220,12 @@ def extend_posterior(
     value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum() + old.const
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
     return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+
+
+def _chol_D(D: torch.Tensor, jitter: Jitter) -> tuple[torch.Tensor, float]:
+    """Cholesky of D (>= I): no base jitter; escalation relative to its largest diagonal entry."""
+    scale = float(D.detach().diagonal().max())
+    return robust_cholesky(D, scale, 0.0, jitter.maximum, "D (posterior precision, whitened)")
 
 
 def predict(

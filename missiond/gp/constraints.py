@@ -23,7 +23,7 @@ class LogSoftplusInterval:
     equivalently :math:`v = l (1 + e^r) / (1 + e^r l / u)`. Between the bounds, r is close to
     :math:`\log(v / l)`, so a gradient step on r is a *relative* change of v whatever its units
     (a lengthscale of 3 m or of 300 m moves by the same fraction); near a bound the map flattens
-    smoothly, so learning cannot leave [l, u] and the gradient never becomes exactly zero.
+    smoothly, so learning cannot leave [l, u]; the gradient vanishes only deep in saturation.
 
     Example:
         >>> c = LogSoftplusInterval(1.0, 500.0)
@@ -42,7 +42,7 @@ class LogSoftplusInterval:
     def transform(self, raw: torch.Tensor) -> torch.Tensor:
         """The constrained value for ``raw`` (any shape, differentiable)."""
         log_v = self._log_lower + softplus(raw) - softplus(raw - self._width)
-        return torch.exp(log_v)
+        return torch.exp(log_v).clamp(self.lower, self.upper)  # exp can round one ulp outside
 
     def inverse(self, value: float) -> float:
         """The raw value whose transform is ``value``, clipped just inside the bounds."""

@@ -17,7 +17,7 @@ from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.kernel import rbf
 from missiond.gp.learning import maximise
-from missiond.gp.linalg import robust_cholesky, tri_solve, tri_solve_t
+from missiond.gp.linalg import robust_cholesky, tri_solve
 from missiond.gp.options import ExactGPOptions, with_overrides
 from missiond.gp.report import UpdateReport
 from missiond.gp.validation import check_batch, check_points
@@ -51,7 +51,9 @@ def log_marginal_likelihood(
     through the Cholesky factorisation.
     """
     box: dict[str, Any] = {}
-    value = _ExactLML.apply(lengthscale, outputscale, noise_sd, X, Y, jitter, max_jitter, box)
+    value: torch.Tensor = _ExactLML.apply(  # type: ignore[no-untyped-call]
+        lengthscale, outputscale, noise_sd, X, Y, jitter, max_jitter, box
+    )
     return value, box["L"], box["alpha"], float(box["jitter"])
 
 
@@ -59,7 +61,7 @@ class _ExactLML(torch.autograd.Function):
     """Exact log marginal likelihood with a hand-written backward pass (RBF kernel)."""
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: Any,
         lengthscale: torch.Tensor,
         outputscale: torch.Tensor,
@@ -82,7 +84,7 @@ class _ExactLML(torch.autograd.Function):
         return value
 
     @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:  # type: ignore[override]
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         lengthscale, outputscale, noise_sd, X, K, L, alpha = ctx.saved_tensors
         W = torch.cholesky_inverse(L)  # K_y^{-1}
         W.neg_().add_(torch.outer(alpha, alpha))  # alpha alpha^T - K_y^{-1} = 2 dF/dK_y

@@ -130,7 +130,12 @@ class StreamingSGP:
         if not (torch.isfinite(res.post.L_D).all() and torch.isfinite(res.post.g).all()):
             raise FactorisationError("posterior update produced non-finite factors; model left unchanged")
         # commit: nothing above touched self
-        self._hyper, self._origin, self._post = h, origin, res.post
+        post = res.post  # contiguous copies: a restored model must compute with the same memory layout
+        self._post = Posterior(
+            post.z.detach().contiguous(), post.L_K.detach().contiguous(), post.L_D.detach().contiguous(),
+            post.g.detach().contiguous(), post.k_jitter,
+        )  # fmt: skip
+        self._hyper, self._origin = h, origin
         self._n_seen = n_seen
         self._n_updates += 1
         return UpdateReport(

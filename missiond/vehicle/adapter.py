@@ -32,6 +32,7 @@ from typing import Literal, Self
 from missiond.clock import Clock
 from missiond.vehicle.errors import VehicleError
 from missiond.vehicle.fanout import Fanout
+from missiond.vehicle.gcs import GcsCommand
 from missiond.vehicle.guidance import GuidanceCommand, LosGuidance, Point
 from missiond.vehicle.link import MavlinkLink, PositionFix
 from missiond.vehicle.options import GuidanceOptions
@@ -174,6 +175,16 @@ class PathFollower:
         """Stop the mission for good and hold (HOLD mode, confirmed)."""
         self._set_state("aborted")
         await self.link.hold()
+
+    async def obey(self, commands: AsyncIterator[GcsCommand]) -> None:
+        """Carry out ground-station commands (from `GcsLink.commands()`) until the iterator ends."""
+        actions = {"pause": self.pause, "resume": self.resume, "abort": self.abort}
+        async for command in commands:
+            logger.info("GCS %d/%d asks to %s", command.source_system, command.source_component, command.kind)
+            try:
+                await actions[command.kind]()
+            except VehicleError as error:
+                logger.warning("GCS %s failed: %s", command.kind, error)
 
     async def wait_done(self, timeout_s: float = math.inf) -> bool:
         """True once the path is complete, False after `timeout_s` of mission time or if aborted."""

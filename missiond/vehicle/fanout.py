@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import AsyncIterator
+import weakref
 from typing import Generic, TypeVar
 
 logger = logging.getLogger(__name__)
@@ -13,14 +13,52 @@ T = TypeVar("T")
 
 
 class _Closed:
-    """Sentinel that ends every subscriber's iteration."""
+    """Sentinel that ends a subscription."""
 
 
 _CLOSED = _Closed()
 
 
+class Subscription(Generic[T]):
+    """An async iterator over what its `Fanout` publishes from the moment `subscribe()` was called.
+
+    It is registered at once (not at the first `anext`), so nothing published in between is missed; a
+    subscription that is dropped unread disappears with it (the fanout holds it weakly).
+    """
+
+    def __init__(self, fanout: Fanout[T]) -> None:
+        self._fanout = fanout
+        self._queue: asyncio.Queue[T | _Closed] = asyncio.Queue(fanout.maxsize)
+        self._done = False
+
+    def __aiter__(self) -> Subscription[T]:
+        return self
+
+    async def __anext__(self) -> T:
+        if self._done:
+            raise StopAsyncIteration
+        item = await self._queue.get()
+        if isinstance(item, _Closed):
+            self._done = True
+            raise StopAsyncIteration
+        return item
+
+    def offer(self, item: T | _Closed) -> bool:
+        """Queue an item; False if the oldest had to be dropped to make room."""
+        dropped = False
+        if self._queue.full():
+            self._queue.get_nowait()
+            dropped = True
+        self._queue.put_nowait(item)
+        return not dropped
+
+    async def aclose(self) -> None:
+        self._fanout.unsubscribe(self)
+        self._done = True
+
+
 class Fanout(Generic[T]):
-    """Publish from the event loop; `subscribe()` yields everything published after it started.
+    """Publish from the event loop; each `subscribe()` yields everything published after it.
 
     A slow consumer never blocks the producer: its queue drops its oldest item and `dropped` counts it.
     """
@@ -29,36 +67,29 @@ class Fanout(Generic[T]):
         self.name = name
         self.maxsize = maxsize
         self.dropped = 0
-        self._queues: set[asyncio.Queue[T | _Closed]] = set()
+        self._subscriptions: weakref.WeakSet[Subscription[T]] = weakref.WeakSet()
         self._closed = False
 
     def publish(self, item: T) -> None:
-        for queue in self._queues:
-            if queue.full():
-                queue.get_nowait()
+        for subscription in list(self._subscriptions):
+            if not subscription.offer(item):
                 self.dropped += 1
-                if self.dropped % 100 == 1:
+                if self.dropped % 1000 == 1:
                     logger.warning("%s: a slow consumer dropped %d items so far", self.name, self.dropped)
-            queue.put_nowait(item)
 
     def close(self) -> None:
         """End every subscription (after the items already queued)."""
         self._closed = True
-        for queue in self._queues:
-            if queue.full():
-                queue.get_nowait()
-            queue.put_nowait(_CLOSED)
+        for subscription in list(self._subscriptions):
+            subscription.offer(_CLOSED)
 
-    async def subscribe(self) -> AsyncIterator[T]:
+    def subscribe(self) -> Subscription[T]:
+        subscription = Subscription(self)
         if self._closed:
-            return
-        queue: asyncio.Queue[T | _Closed] = asyncio.Queue(self.maxsize)
-        self._queues.add(queue)
-        try:
-            while True:
-                item = await queue.get()
-                if isinstance(item, _Closed):
-                    return
-                yield item
-        finally:
-            self._queues.discard(queue)
+            subscription.offer(_CLOSED)
+        else:
+            self._subscriptions.add(subscription)
+        return subscription
+
+    def unsubscribe(self, subscription: Subscription[T]) -> None:
+        self._subscriptions.discard(subscription)

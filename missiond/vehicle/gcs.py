@@ -124,8 +124,9 @@ class GcsLink:
             on_message=self._on_gcs_message,
         )
         if self.options.signing_key_hex:
-            key = bytes.fromhex(self.options.signing_key_hex)
-            self._transport.setup_signing(key, self.options.signing_link_id)
+            self._transport.setup_signing(
+                _signing_key(self.options.signing_key_hex), self.options.signing_link_id
+            )
 
     async def __aenter__(self) -> Self:
         await self._transport.open()
@@ -344,3 +345,13 @@ class GcsLink:
 
     def _time_boot_ms(self) -> int:
         return int(self.clock.now_s() * 1000.0) & 0xFFFFFFFF
+
+
+def _signing_key(text: str) -> bytes:
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ValueError("gcs.signing_key_hex must be 64 hex digits (a 32-byte MAVLink 2 signing key)")
+    return key

@@ -3,7 +3,8 @@
 `mavutil.mavlink_connection` gives the byte transport for any pymavlink URL (`udpin:`, `udpout:`, `tcp:`,
 `/dev/ttyUSB0,57600`). Parsing and encoding use a MAVLink 2 `MAVLink` object owned here rather than the
 connection's, whose protocol version pymavlink switches globally on the first byte it sees. The socket is
-watched with `loop.add_reader`; a transport without a file descriptor is polled instead.
+watched with `loop.add_reader`; a transport without a file descriptor is polled instead. Over UDP each
+datagram is parsed on its own, so a garbage datagram can never swallow the valid packet after it.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class MavlinkTransport:
         self._poller: asyncio.Task[None] | None = None
         self._reading_fd: int | None = None
         self.read_errors = 0
+        self._datagrams = False
         self.mav: Any = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
 
@@ -78,6 +80,7 @@ class MavlinkTransport:
             source_component=self.source_component,
         )
         self.mav.file = self._conn
+        self._datagrams = isinstance(self._conn, mavutil.mavudp)
         self._loop = asyncio.get_running_loop()
         fd = getattr(self._conn, "fd", None)
         if isinstance(fd, int) and fd >= 0:
@@ -176,6 +179,18 @@ class MavlinkTransport:
             messages = self.mav.parse_buffer(bytearray(data)) or []
         except _PARSE_ERRORS as exc:  # robust parsing catches most; a malformed payload can still escape
             messages = [mavlink2.MAVLink_bad_data(bytearray(data), f"unparsable: {exc}")]
+        if self._datagrams and self.mav.buf_len() > 0:
+            messages.append(
+                mavlink2.MAVLink_bad_data(self.mav.buf[self.mav.buf_index :], "truncated datagram")
+            )
+            self._reset_parser()
         for message in messages:
             self._on_message(message)
         return True
+
+    def _reset_parser(self) -> None:
+        """Forget a partial packet: over UDP a packet never spans datagrams, so what is left is garbage."""
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2

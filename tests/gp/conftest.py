@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pytest
+import torch
 from scipy.interpolate import RegularGridInterpolator
 
 from missiond.gp import Hyperparameters
@@ -62,3 +63,9 @@ def batch_data() -> tuple[FloatArray, FloatArray]:
     x = random_points(400, seed=1)
     y = synthetic_field(x) + 0.05 * np.random.default_rng(2).standard_normal(400)
     return x, y
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread() -> None:
+    """One intra-op thread: the machine is shared, and oversubscribed BLAS threads only spin."""
+    torch.set_num_threads(1)

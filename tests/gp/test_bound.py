@@ -52,7 +52,9 @@ def dense_online_bound(
     Sigma[:n, :n] = s2 * np.eye(n)
     Sigma[n:, n:] = D_a
     C = K_hb @ K_bb_inv @ K_hb.T + Sigma
-    lognorm = -0.5 * yhat @ np.linalg.solve(C, yhat) - 0.5 * _logdet(C) - 0.5 * (n + p) * math.log(2 * math.pi)
+    lognorm = (
+        -0.5 * yhat @ np.linalg.solve(C, yhat) - 0.5 * _logdet(C) - 0.5 * (n + p) * math.log(2 * math.pi)
+    )
     Q_ff_diag = np.einsum("ij,jk,ik->i", K_hb[:n], K_bb_inv, K_hb[:n])
     trace_f = (h.outputscale * n - Q_ff_diag.sum()) / (2 * s2)
     Q_a = _k(z_a, z_a, h) - K_hb[n:] @ K_bb_inv @ K_hb[n:].T
@@ -84,9 +86,13 @@ def test_online_bound_equals_dense_form() -> None:
     y1 = synthetic_field(x1) + 8.0 + 0.1 * rng.standard_normal(150)
     y2 = synthetic_field(x2) + 8.0 + 0.1 * rng.standard_normal(60)
     with torch.no_grad():
-        first = online_bound(torch.tensor(x1), torch.tensor(y1), torch.tensor(z_a), *tensors(h_old), None, NO_JITTER)
+        first = online_bound(
+            torch.tensor(x1), torch.tensor(y1), torch.tensor(z_a), *tensors(h_old), None, NO_JITTER
+        )
         old = OldSummary.of(first.post)
-        got = online_bound(torch.tensor(x2), torch.tensor(y2), torch.tensor(z_b), *tensors(h_new), old, NO_JITTER)
+        got = online_bound(
+            torch.tensor(x2), torch.tensor(y2), torch.tensor(z_b), *tensors(h_new), old, NO_JITTER
+        )
     m_a, S_a, Kp_aa = _moments(first.post)
     F, m_b, S_b = dense_online_bound(x2, y2, z_b, h_new, z_a, m_a, S_a, Kp_aa)
     m_got, S_got, _ = _moments(got.post)
@@ -102,7 +108,11 @@ def test_online_bound_without_old_is_titsias_bound() -> None:
     x, z = random_points(80, seed=1), random_points(15, seed=2)
     y = synthetic_field(x) + 8.0
     with torch.no_grad():
-        got = float(online_bound(torch.tensor(x), torch.tensor(y), torch.tensor(z), *tensors(h), None, NO_JITTER).value)
+        got = float(
+            online_bound(
+                torch.tensor(x), torch.tensor(y), torch.tensor(z), *tensors(h), None, NO_JITTER
+            ).value
+        )
     K_fz, K_zz = _k(x, z, h), _k(z, z, h)
     Q = K_fz @ np.linalg.solve(K_zz, K_fz.T)
     C = Q + 0.04 * np.eye(80)
@@ -120,7 +130,9 @@ def test_prefix_bound_equals_general_bound() -> None:
     z_b = torch.cat([z_a, torch.tensor(random_points(6, seed=6))])
     jit = Jitter()
     with torch.no_grad():
-        old = OldSummary.of(online_bound(torch.tensor(x1), torch.tensor(y1), z_a, *tensors(h_old), None, jit).post)
+        old = OldSummary.of(
+            online_bound(torch.tensor(x1), torch.tensor(y1), z_a, *tensors(h_old), None, jit).post
+        )
         for h in (h_old, Hyperparameters((26.0, 17.0), 1.3, 0.08, 0.0)):
             args = (torch.tensor(x2), torch.tensor(y2), z_b, *tensors(h), old, jit)
             general, prefix = online_bound(*args, prefix=False), online_bound(*args, prefix=True)
@@ -134,15 +146,19 @@ def test_online_bound_gradients_finite_and_nonzero() -> None:
     x1, x2 = random_points(120, seed=7), random_points(40, seed=8)
     z = torch.tensor(random_points(20, seed=9))
     with torch.no_grad():
-        post = online_bound(torch.tensor(x1), torch.tensor(synthetic_field(x1) + 8), z, *tensors(h), None, Jitter()).post
+        post = online_bound(
+            torch.tensor(x1), torch.tensor(synthetic_field(x1) + 8), z, *tensors(h), None, Jitter()
+        ).post
     raw = RawHyperparameters(h, HyperparameterBounds())
     for prefix in (False, True):
         raw.raw.grad = None
-        F = online_bound(torch.tensor(x2), torch.tensor(synthetic_field(x2) + 8), z, raw.lengthscale(),
-                         raw.outputscale(), raw.noise_sd(), OldSummary.of(post), Jitter(), prefix)  # fmt: skip
+        ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+        y2 = torch.tensor(synthetic_field(x2) + 8)
+        F = online_bound(torch.tensor(x2), y2, z, ls, os, sd, OldSummary.of(post), Jitter(), prefix)
         F.value.backward()  # type: ignore[no-untyped-call]
         assert raw.raw.grad is not None
-        assert torch.isfinite(raw.raw.grad).all() and (raw.raw.grad.abs() > 0).all()
+        assert torch.isfinite(raw.raw.grad).all()
+        assert (raw.raw.grad.abs() > 0).all()
 
 
 def test_exact_lml_analytic_gradient_matches_autograd() -> None:
@@ -161,7 +177,9 @@ def test_exact_lml_analytic_gradient_matches_autograd() -> None:
             a = torch.cholesky_solve(y[:, None], L)[:, 0]
             F = -0.5 * y @ a - torch.log(torch.diagonal(L)).sum() - 60 * math.log(2 * math.pi)
         F.backward()  # type: ignore[no-untyped-call]
-        assert ls.grad is not None and os.grad is not None and sd.grad is not None
+        assert ls.grad is not None
+        assert os.grad is not None
+        assert sd.grad is not None
         vals.append(torch.cat([ls.grad, os.grad[None], sd.grad[None], F.detach()[None]]))
     torch.testing.assert_close(vals[0], vals[1], rtol=1e-9, atol=1e-9)
     assert (vals[0][:4].abs() > 0).all()
@@ -175,7 +193,9 @@ def test_summary_is_frozen_after_learning_the_batch() -> None:
     gp.update(x[:150], y[:150])
     before = StreamingSGP.from_state_bytes(gp.state_bytes())
     gp.update(x[150:], y[150:])
-    assert before._post is not None and gp._post is not None and gp.hyperparameters is not None
+    assert before._post is not None
+    assert gp._post is not None
+    assert gp.hyperparameters is not None
     h = gp.hyperparameters
     assert h != before.hyperparameters  # the hyperparameters moved on batch 2 ...
     origin = gp._origin
@@ -197,7 +217,8 @@ def test_exact_gp_gradient_step_improves_marginal_likelihood() -> None:
     frozen.update(x, y)
     learned = ExactGP(hyperparameters=h0, steps_per_update=20)
     rep = learned.update(x, y)
-    assert rep.bound is not None and rep.steps == 20
+    assert rep.bound is not None
+    assert rep.steps == 20
     assert frozen.predict(x[:1]) is not None
     lml0 = log_marginal_likelihood(
         torch.tensor(x - x.mean(0)), torch.tensor(y - h0.mean), *tensors(h0), 1e-8, 1e-2

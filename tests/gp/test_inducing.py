@@ -36,7 +36,8 @@ def test_pivoted_cholesky_tolerance_mode_bounds_residual() -> None:
     x = random_points(400, seed=1)
     loose = pivoted_cholesky(x, numpy_kernel(H), 1.0, 400, 1e-2, 1e-9)
     tight = pivoted_cholesky(x, numpy_kernel(H), 1.0, 400, 1e-4, 1e-9)
-    assert loose.stop_reason == "tolerance" and loose.max_residual <= 1e-2
+    assert loose.stop_reason == "tolerance"
+    assert loose.max_residual <= 1e-2
     assert tight.max_residual <= 1e-4
     assert loose.indices.size < tight.indices.size < 400
 
@@ -53,18 +54,20 @@ def test_extend_inducing_keeps_old_points_first() -> None:
     """Extending keeps Z_a whole, in order, and adds batch points not already explained."""
     kern = numpy_kernel(H)
     z_old = random_points(20, seed=2)
-    L = np.linalg.cholesky(kern(z_old, z_old) + 1e-8 * np.eye(20))
+    L = np.asarray(np.linalg.cholesky(kern(z_old, z_old) + 1e-8 * np.eye(20)), dtype=np.float64)
     batch = random_points(50, seed=3) + 100.0  # new territory
     sel = extend_inducing(z_old, L, batch, kern, 1.0, 30, None, 1e-6)
     assert sel.kept_prefix
     assert sel.indices[:20].tolist() == list(range(20))
-    assert sel.indices.size == 30 and (sel.indices[20:] >= 20).all()
+    assert sel.indices.size == 30
+    assert (sel.indices[20:] >= 20).all()
 
 
 def test_extend_inducing_falls_back_when_target_shrinks() -> None:
     """A target below |Z_a| re-pivots the union instead of keeping the prefix."""
     kern = numpy_kernel(H)
     z_old = random_points(20, seed=4)
-    L = np.linalg.cholesky(kern(z_old, z_old) + 1e-8 * np.eye(20))
+    L = np.asarray(np.linalg.cholesky(kern(z_old, z_old) + 1e-8 * np.eye(20)), dtype=np.float64)
     sel = extend_inducing(z_old, L, random_points(10, seed=5), kern, 1.0, 12, None, 1e-6)
-    assert not sel.kept_prefix and sel.indices.size == 12
+    assert not sel.kept_prefix
+    assert sel.indices.size == 12

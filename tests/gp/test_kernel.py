@@ -52,5 +52,7 @@ def test_constraint_stays_within_bounds(raw: float) -> None:
     r = torch.tensor(raw, dtype=torch.float64, requires_grad=True)
     v = c.transform(r)
     v.backward()  # type: ignore[no-untyped-call]
-    assert 1.0 <= float(v) <= 500.0
-    assert r.grad is not None and math.isfinite(float(r.grad)) and float(r.grad) >= 0.0
+    assert 1.0 <= float(v.detach()) <= 500.0
+    assert r.grad is not None
+    assert math.isfinite(float(r.grad))
+    assert float(r.grad) >= 0.0

@@ -65,6 +65,16 @@ class GroundStation:
         self._pending.extend(new)
         return new
 
+    def forget(self) -> None:
+        """Drop everything received so far, from `history` too.
+
+        Called right after sending a request, this leaves only messages the SITL sent after reading it:
+        loopback delivery is immediate, and the SITL reads its socket before each step it takes.
+        """
+        self.drain()
+        self.history.clear()
+        self._pending.clear()
+
     def take(self, kind: str | tuple[str, ...], predicate: Callable[[Any], bool] | None = None) -> Any | None:
         """The first pending message of `kind` satisfying `predicate`, consuming those before it."""
         kinds = (kind,) if isinstance(kind, str) else kind
@@ -94,7 +104,12 @@ class GroundStation:
         loop = asyncio.get_running_loop()
         ready: asyncio.Future[None] = loop.create_future()
         fd = self.conn.port.fileno()
-        loop.add_reader(fd, lambda: ready.done() or ready.set_result(None))
+
+        def wake() -> None:
+            if not ready.done():
+                ready.set_result(None)
+
+        loop.add_reader(fd, wake)
         try:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(ready, timeout_s)
@@ -150,15 +165,17 @@ class SitlRun:
         deadline_s = self.sim.time_s + limit_s
         while True:
             send()
-            sent_s = self.sim.time_s
-            msg = await self.gcs.wait_for(kind, lambda m: until(m) or self.sim.time_s > sent_s + 1.0)
+            msg = await self.gcs.wait_for(kind, self._until_or_later(until, self.sim.time_s + 1.0))
             if until(msg):
                 return msg
             if self.sim.time_s > deadline_s:
                 raise TimeoutError(f"no {kind} met the condition within {limit_s} s of sim time")
 
+    def _until_or_later(self, until: Callable[[Any], bool], time_s: float) -> Callable[[Any], bool]:
+        return lambda m: until(m) or self.sim.time_s > time_s
 
-class StartSitl(Protocol):
+
+class ServeSitl(Protocol):
     def __call__(
         self,
         sitl: SitlOptions | None = None,
@@ -169,8 +186,8 @@ class StartSitl(Protocol):
 
 
 @pytest.fixture
-def start_sitl() -> StartSitl:
-    """`async with start_sitl(...) as run:` a SITL serving on a scaled clock, its first heartbeat seen."""
+def serve_sitl() -> ServeSitl:
+    """`async with serve_sitl(...) as run:` a SITL serving on a scaled clock, its first heartbeat seen."""
 
     @contextlib.asynccontextmanager
     async def start(

@@ -1,18 +1,19 @@
-"""Bad input on the autopilot link: garbage, other system ids, implausible and NaN fixes are survived and counted."""
+"""Bad input on the autopilot link (garbage, other system ids, implausible and NaN fixes) is counted."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 import random
 import socket
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missiond.clock import ScaledClock
 from missiond.vehicle.adapter import PathFollower
-from missiond.vehicle.link import MavlinkLink, PositionFix
+from missiond.vehicle.link import MavlinkLink, PositionFix, SensorReading
 from missiond.vehicle.options import GuidanceOptions, LinkOptions
 from tests.vehicle.link_support import SCALE, SitlProcess, eventually, free_udp_port, start_sitl
 
@@ -40,6 +41,18 @@ class _Rogue:
 
     def close(self) -> None:
         self.sock.close()
+
+
+async def _take_named(
+    readings: AsyncIterator[SensorReading], name: str, count: int
+) -> AsyncIterator[SensorReading]:
+    async with asyncio.timeout(10.0):
+        async for reading in readings:
+            if reading.name == name:
+                yield reading
+                count -= 1
+                if count == 0:
+                    return
 
 
 def _position(lat_e7: int, lon_e7: int, hdg_cdeg: int = 0) -> object:
@@ -75,7 +88,8 @@ async def test_garbage_foreign_and_bad_fixes_are_counted(start_sitl: Callable[..
             rogue.send_as(1, _position(lat0 + 50_000_000, lon0))  # 550 km away
             nan_yaw = mavlink2.MAVLink_attitude_message(1, 0.0, 0.0, math.nan, 0.0, 0.0, 0.0)
             rogue.send_as(1, nan_yaw, _position(lat0 + 5_000, lon0, hdg_cdeg=65535))  # NaN heading, 55 m off
-            rogue.send_as(1, mavlink2.MAVLink_named_value_float_message(1, b"FIELD", math.nan))
+            nan_reading = mavlink2.MAVLink_named_value_float_message(1, b"ROGUE", math.nan)
+            rogue.send_as(1, nan_reading, mavlink2.MAVLink_named_value_float_message(2, b"ROGUE", 1.25))
 
             def counted() -> bool:
                 s = link.stats
@@ -89,8 +103,8 @@ async def test_garbage_foreign_and_bad_fixes_are_counted(start_sitl: Callable[..
                 seen.append(await anext(fixes))
             assert all(math.hypot(f.x_m - start.x_m, f.y_m - start.y_m) < 50.0 for f in seen)
             assert all(math.isfinite(f.heading_deg) for f in seen)
-            for _ in range(5):
-                assert math.isfinite((await anext(readings)).value)
+            rogue_readings = [r async for r in _take_named(readings, "ROGUE", 1)]
+            assert [r.value for r in rogue_readings] == [1.25]  # the NaN one never came out
             assert link.connected
             assert follower.state == "following"
             assert abs(follower.progress.cross_track_m) < 1.0

@@ -62,7 +62,7 @@ async def test_frozen_sitl_is_lost_then_resumed(start_sitl: Callable[..., SitlPr
 
 
 async def test_restarted_sitl_is_lost_then_taken_back(start_sitl: Callable[..., SitlProcess]) -> None:
-    """Kill the SITL, restart it on the same port 5 s later: the follower re-arms, re-enters GUIDED, goes on."""
+    """Kill the SITL and restart it on its port 5 s later: the follower re-arms, re-enters GUIDED, goes on."""
     port = free_udp_port()
     sitl = start_sitl(port)
     clock = ScaledClock(SCALE)

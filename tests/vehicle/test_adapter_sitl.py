@@ -131,3 +131,26 @@ async def test_replanning_on_the_fly_keeps_moving(start_sitl: Callable[..., Sitl
         assert slowest > 0.5
         assert follower.state == "following"
         assert follower.progress.waypoint_index == 2
+
+
+async def test_position_mode_follows_to_the_end(start_sitl: Callable[..., SitlProcess]) -> None:
+    """With carrot position targets instead of velocity + yaw, the boat follows an L to its end too."""
+    port = free_udp_port()
+    start_sitl(port)
+    clock = ScaledClock(SCALE)
+    guidance = GuidanceOptions(mode="position")
+    async with MavlinkLink(_options(port), clock) as link, PathFollower(link, guidance, clock) as follower:
+        fix = await anext(link.positions())
+        x0, y0 = fix.xy
+        updates = follower.progress_updates()
+        await follower.start([(x0, y0), (x0, y0 + 20.0), (x0 + 20.0, y0 + 20.0)])
+        worst = 0.0
+        async for report in updates:
+            if report.state != "following":
+                break
+            if report.along_track_m >= CONVERGED_AFTER_M:
+                worst = max(worst, abs(report.cross_track_m))
+        assert await follower.wait_done(5.0)
+        assert worst < 1.0
+        assert link.last_fix is not None
+        assert math.dist(link.last_fix.xy, (x0 + 20.0, y0 + 20.0)) < GuidanceOptions().switch_radius_m + 1.0

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from typing import Any
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as M
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from missiond.clock import LockstepClock
 from missiond.field import SyntheticField
@@ -33,16 +34,17 @@ async def lockstep_run(vessel: VesselOptions, sitl: SitlOptions) -> tuple[list[A
         async with SitlServer(sim, f"udpout:127.0.0.1:{gcs.port}") as server:
             server.advance(0.0)  # the first burst at t = 0: the ground station learns where the SITL is
             gcs.drain()
-            gcs.send_command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            gcs.send_command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, RoverMode.GUIDED)
+            gcs.send_command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            gcs.send_command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, RoverMode.GUIDED)
             server.advance(0.25)
             gcs.drain()
             lat, lon, _ = sim.frame.to_geodetic(30.0, 25.0)
             gcs.mav.set_position_target_global_int_send(
-                0, 1, 1, M.MAV_FRAME_GLOBAL_INT, 0x0DFC, round(lat * 1e7), round(lon * 1e7), 0,
+                0, 1, 1, mav.MAV_FRAME_GLOBAL_INT, 0x0DFC, round(lat * 1e7), round(lon * 1e7), 0,
                 0, 0, 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
-            states, fixes = [], []
+            states: list[Any] = []
+            fixes: list[tuple[int, int]] = []
             for _ in range(160):
                 server.advance(0.25)
                 states.append(sim.state)
@@ -64,11 +66,15 @@ async def test_lockstep_same_seed_gives_identical_trajectories() -> None:
 
 
 async def test_lockstep_other_seed_changes_only_the_noise() -> None:
-    """Another noise seed changes the reported fixes but not the true trajectory (noise is measurement-only)."""
+    """Another noise seed changes the reported fixes, not the true trajectory (noise is measurement only)."""
     states_a, fixes_a = await lockstep_run(NOISY, SitlOptions())
     states_b, fixes_b = await lockstep_run(VesselOptions(**{**NOISY.__dict__, "seed": 4}), SitlOptions())
     assert states_a == states_b
     assert fixes_a != fixes_b
+
+
+def newer_than(time_boot_ms: int) -> Callable[[Any], bool]:
+    return lambda m: bool(m.time_boot_ms > time_boot_ms)
 
 
 async def test_run_sitl_follows_a_lockstep_clock() -> None:
@@ -85,8 +91,8 @@ async def test_run_sitl_follows_a_lockstep_clock() -> None:
         await gcs.wait_for("HEARTBEAT")
         for _ in range(40):
             clock.advance(0.25)
-            now_ms = round(clock.now_s() * 1000)  # positions go out every 100 ms of sim time
-            await gcs.wait_for("GLOBAL_POSITION_INT", lambda m, t=now_ms: m.time_boot_ms > t - 100)
+            # Positions go out every 100 ms of sim time: the latest is at most 100 ms old.
+            await gcs.wait_for("GLOBAL_POSITION_INT", newer_than(round(clock.now_s() * 1000) - 100))
         assert clock.now_s() == pytest.approx(10.0)
         late = [m.time_boot_ms for m in gcs.history if m.get_type() == "GLOBAL_POSITION_INT"]
         assert max(late) == 10_000

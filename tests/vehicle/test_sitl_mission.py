@@ -2,28 +2,29 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as M
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from missiond.vehicle.sitl import RoverMode
-from tests.vehicle.conftest import GroundStation, SitlRun, StartSitl
+from tests.vehicle.conftest import GroundStation, ServeSitl, SitlRun
 
 pytestmark = pytest.mark.network
 
 
 def waypoint(run: SitlRun, seq: int, x_m: float, y_m: float, hold_s: float = 0.0) -> Any:
     lat, lon, _ = run.sim.frame.to_geodetic(x_m, y_m)
-    return M.MAVLink_mission_item_int_message(
-        1, 1, seq, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1,
+    return mav.MAVLink_mission_item_int_message(
+        1, 1, seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
         hold_s, 0.0, 0.0, float("nan"), round(lat * 1e7), round(lon * 1e7), 0.0, 0,
     )  # fmt: skip
 
 
 async def upload(gcs: GroundStation, items: list[Any]) -> int:
     """Run the upload handshake as a GCS does; the final MISSION_ACK type."""
-    gcs.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    gcs.mav.mission_count_send(1, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
     while True:
         msg = await gcs.wait_for(("MISSION_REQUEST_INT", "MISSION_ACK"))
         if msg.get_type() == "MISSION_ACK":
@@ -31,14 +32,18 @@ async def upload(gcs: GroundStation, items: list[Any]) -> int:
         gcs.mav.send(items[msg.seq])
 
 
+def seq_is(seq: int) -> Callable[[Any], bool]:
+    return lambda m: bool(m.seq == seq)
+
+
 async def download(gcs: GroundStation) -> list[Any]:
-    gcs.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+    gcs.mav.mission_request_list_send(1, 1, mav.MAV_MISSION_TYPE_MISSION)
     count = (await gcs.wait_for("MISSION_COUNT")).count
     items = []
     for seq in range(count):
-        gcs.mav.mission_request_int_send(1, 1, seq, M.MAV_MISSION_TYPE_MISSION)
-        items.append(await gcs.wait_for("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s))
-    gcs.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
+        gcs.mav.mission_request_int_send(1, 1, seq, mav.MAV_MISSION_TYPE_MISSION)
+        items.append(await gcs.wait_for("MISSION_ITEM_INT", seq_is(seq)))
+    gcs.mav.mission_ack_send(1, 1, mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_MISSION)
     return items
 
 
@@ -47,11 +52,11 @@ def square(run: SitlRun) -> list[Any]:
     return [waypoint(run, seq, x, y) for seq, (x, y) in enumerate(corners)]
 
 
-async def test_mission_upload_then_download_round_trips(start_sitl: StartSitl) -> None:
+async def test_mission_upload_then_download_round_trips(serve_sitl: ServeSitl) -> None:
     """Items 1..n come back as uploaded; item 0 comes back as the home position, as on ArduPilot."""
-    async with start_sitl() as run:
+    async with serve_sitl() as run:
         items = square(run)
-        assert await upload(run.gcs, items) == M.MAV_MISSION_ACCEPTED
+        assert await upload(run.gcs, items) == mav.MAV_MISSION_ACCEPTED
         back = await download(run.gcs)
         assert len(back) == len(items)
         fields = ("frame", "command", "x", "y", "z", "param1", "param2", "param3", "autocontinue")
@@ -61,34 +66,34 @@ async def test_mission_upload_then_download_round_trips(start_sitl: StartSitl) -
         assert (home.x, home.y) == (round(-32.02 * 1e7), round(115.83 * 1e7))
 
 
-async def test_mission_clear_all_leaves_only_home(start_sitl: StartSitl) -> None:
+async def test_mission_clear_all_leaves_only_home(serve_sitl: ServeSitl) -> None:
     """MISSION_CLEAR_ALL is acknowledged and a download then holds only home."""
-    async with start_sitl() as run:
-        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
-        run.gcs.mav.mission_clear_all_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+    async with serve_sitl() as run:
+        assert await upload(run.gcs, square(run)) == mav.MAV_MISSION_ACCEPTED
+        run.gcs.mav.mission_clear_all_send(1, 1, mav.MAV_MISSION_TYPE_MISSION)
         ack = await run.gcs.wait_for("MISSION_ACK")
-        assert ack.type == M.MAV_MISSION_ACCEPTED
+        assert ack.type == mav.MAV_MISSION_ACCEPTED
         assert len(await download(run.gcs)) == 1
 
 
-async def test_mission_upload_refuses_unsupported_items(start_sitl: StartSitl) -> None:
+async def test_mission_upload_refuses_unsupported_items(serve_sitl: ServeSitl) -> None:
     """An item with a local frame is refused with MAV_MISSION_UNSUPPORTED_FRAME; the old mission stays."""
-    async with start_sitl() as run:
+    async with serve_sitl() as run:
         items = square(run)
-        bad = M.MAVLink_mission_item_int_message(
-            1, 1, 1, M.MAV_FRAME_LOCAL_NED, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 10, 10, 0.0, 0
+        bad = mav.MAVLink_mission_item_int_message(
+            1, 1, 1, mav.MAV_FRAME_LOCAL_NED, mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, 10, 10, 0.0, 0
         )
-        assert await upload(run.gcs, [items[0], bad]) == M.MAV_MISSION_UNSUPPORTED_FRAME
+        assert await upload(run.gcs, [items[0], bad]) == mav.MAV_MISSION_UNSUPPORTED_FRAME
         assert run.sim.mission.items == []
         assert run.server.stats.mission_rejected == 1
 
 
-async def test_auto_follows_uploaded_waypoints_and_reports_them(start_sitl: StartSitl) -> None:
+async def test_auto_follows_uploaded_waypoints_and_reports_them(serve_sitl: ServeSitl) -> None:
     """Armed, MISSION_START runs AUTO round the square: MISSION_ITEM_REACHED 1, 2, 3 then Mission Complete."""
-    async with start_sitl(clock_mode="scaled:50") as run:
-        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
-        assert await run.gcs.arm() == M.MAV_RESULT_ACCEPTED
-        assert await run.gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
+    async with serve_sitl(clock_mode="scaled:50") as run:
+        assert await upload(run.gcs, square(run)) == mav.MAV_MISSION_ACCEPTED
+        assert await run.gcs.arm() == mav.MAV_RESULT_ACCEPTED
+        assert await run.gcs.command(mav.MAV_CMD_MISSION_START, 0, 0) == mav.MAV_RESULT_ACCEPTED
         await run.gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RoverMode.AUTO)
         reached = []
         for _ in range(3):
@@ -100,10 +105,41 @@ async def test_auto_follows_uploaded_waypoints_and_reports_them(start_sitl: Star
         assert run.sim.model.distance_to_m(0.0, 12.0) < run.sim.sitl.wp_radius_m + 1.0
 
 
-async def test_auto_mode_by_set_mode_runs_the_mission(start_sitl: StartSitl) -> None:
+async def test_auto_mode_by_set_mode_runs_the_mission(serve_sitl: ServeSitl) -> None:
     """Switching to AUTO by DO_SET_MODE starts the mission at item 1."""
-    async with start_sitl(clock_mode="scaled:50") as run:
-        assert await upload(run.gcs, square(run)) == M.MAV_MISSION_ACCEPTED
-        assert await run.gcs.arm() == M.MAV_RESULT_ACCEPTED
-        assert await run.gcs.set_mode(RoverMode.AUTO) == M.MAV_RESULT_ACCEPTED
+    async with serve_sitl(clock_mode="scaled:50") as run:
+        assert await upload(run.gcs, square(run)) == mav.MAV_MISSION_ACCEPTED
+        assert await run.gcs.arm() == mav.MAV_RESULT_ACCEPTED
+        assert await run.gcs.set_mode(RoverMode.AUTO) == mav.MAV_RESULT_ACCEPTED
         assert (await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=10.0)).seq == 1
+
+
+async def test_mission_upload_request_is_repeated_when_unanswered(serve_sitl: ServeSitl) -> None:
+    """A GCS that misses the first MISSION_REQUEST_INT gets it again about a (sim) second later."""
+    async with serve_sitl() as run:
+        items = square(run)
+        run.gcs.mav.mission_count_send(1, 1, len(items), mav.MAV_MISSION_TYPE_MISSION)
+        first = await run.gcs.wait_for("MISSION_REQUEST_INT")
+        asked_s = run.sim.time_s
+        again = await run.gcs.wait_for("MISSION_REQUEST_INT")
+        assert (first.seq, again.seq) == (0, 0)
+        assert run.sim.time_s - asked_s >= 0.9
+        run.gcs.mav.send(items[0])
+        msg = await run.gcs.wait_for(("MISSION_REQUEST_INT", "MISSION_ACK"))
+        while msg.get_type() == "MISSION_REQUEST_INT":
+            run.gcs.mav.send(items[msg.seq])
+            msg = await run.gcs.wait_for(("MISSION_REQUEST_INT", "MISSION_ACK"))
+        assert msg.type == mav.MAV_MISSION_ACCEPTED
+        assert len(run.sim.mission.items) == 4
+
+
+async def test_mission_download_with_legacy_float_items(serve_sitl: ServeSitl) -> None:
+    """A GCS asking with the legacy MISSION_REQUEST gets float MISSION_ITEMs in degrees."""
+    async with serve_sitl() as run:
+        items = square(run)
+        assert await upload(run.gcs, items) == mav.MAV_MISSION_ACCEPTED
+        run.gcs.mav.mission_request_send(1, 1, 2, mav.MAV_MISSION_TYPE_MISSION)
+        item = await run.gcs.wait_for("MISSION_ITEM")
+        assert item.frame == mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        assert item.x == pytest.approx(items[2].x * 1e-7, abs=5e-6)  # float32 degrees: ~0.5 m
+        assert item.y == pytest.approx(items[2].y * 1e-7, abs=1e-5)

@@ -131,7 +131,7 @@ def test_options_metadata_carries_ranges_for_the_loader() -> None:
 def test_simulator_guided_target_in_process() -> None:
     """Without any socket, the simulator's autopilot drives the boat to a GUIDED target."""
     sim = SitlSimulator(SitlOptions(), VesselOptions(), SyntheticField())
-    assert sim.autopilot.set_mode(RoverMode.GUIDED, sim.time_s) == 0
+    assert sim.autopilot.set_mode(RoverMode.GUIDED) == 0
     sim.autopilot.arm(True)
     assert sim.autopilot.guided_position(20.0, 30.0, sim.time_s)
     sim.advance(60.0)

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as M
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from missiond.clock import ScaledClock
 from missiond.field import SyntheticField
@@ -46,7 +46,7 @@ async def read_until(stream: asyncio.StreamReader, text: str, timeout_s: float =
 
 
 async def test_sitl_process_serves_and_stops_on_sigterm(ground_station: GroundStation) -> None:
-    """`python -m missiond.vehicle.sitl --mavlink udpout:... --clock scaled:10` streams, obeys, and exits 0."""
+    """`python -m missiond.vehicle.sitl --mavlink udpout:... --clock scaled:10` streams, obeys, exits 0."""
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "missiond.vehicle.sitl",
         "--mavlink", f"udpout:127.0.0.1:{ground_station.port}", "--clock", "scaled:10",
@@ -54,9 +54,9 @@ async def test_sitl_process_serves_and_stops_on_sigterm(ground_station: GroundSt
     )  # fmt: skip
     try:
         hb = await ground_station.wait_for("HEARTBEAT", timeout_s=20.0)
-        assert hb.type == M.MAV_TYPE_SURFACE_BOAT
-        assert await ground_station.arm() == M.MAV_RESULT_ACCEPTED
-        await ground_station.wait_for("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb.type == mav.MAV_TYPE_SURFACE_BOAT
+        assert await ground_station.arm() == mav.MAV_RESULT_ACCEPTED
+        await ground_station.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     finally:
         if proc.returncode is None:
             proc.send_signal(signal.SIGTERM)
@@ -75,7 +75,8 @@ async def test_mavproxy_attaches_and_switches_mode_by_name(tmp_path: Path) -> No
         f"--state-basedir={tmp_path}", cwd=tmp_path,
         stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
     )  # fmt: skip
-    assert proc.stdin is not None and proc.stdout is not None
+    assert proc.stdin is not None
+    assert proc.stdout is not None
     sim = SitlSimulator(SitlOptions(), VesselOptions(), SyntheticField())
     stop = asyncio.Event()
     try:

@@ -4,22 +4,24 @@ from __future__ import annotations
 
 import math
 import statistics
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from missiond.field import SyntheticField
-from missiond.vehicle.sitl import RoverMode, SitlOptions, SitlSimulator, VesselOptions
-from tests.vehicle.conftest import StartSitl, local_of
+from missiond.field import SyntheticField, load_raster
+from missiond.vehicle.sitl import RoverMode, SitlOptions, SitlServer, SitlSimulator, VesselOptions
+from missiond.vehicle.sitl.options import SensorKind
+from tests.vehicle.conftest import GroundStation, ServeSitl, local_of
 
 NOISE_SD = 0.05
 
 
-async def drive_and_collect(start_sitl: StartSitl, kind: str, sitl: SitlOptions) -> list[tuple[float, float]]:
+async def drive_and_collect(serve_sitl: ServeSitl, kind: str, sitl: SitlOptions) -> list[tuple[float, float]]:
     """(reported reading, field at the reported position) pairs while driving across the field."""
     field = SyntheticField()
-    async with start_sitl(sitl=sitl, field=field) as run:
+    async with serve_sitl(sitl=sitl, field=field) as run:
         assert await run.gcs.set_mode(RoverMode.GUIDED) == 0
         assert await run.gcs.arm() == 0
         run.position_target(40.0, 30.0)
@@ -41,14 +43,11 @@ async def drive_and_collect(start_sitl: StartSitl, kind: str, sitl: SitlOptions)
 
 @pytest.mark.network
 @pytest.mark.parametrize("kind", ["DISTANCE_SENSOR", "NAMED_VALUE_FLOAT"])
-async def test_sensor_readings_match_the_field_within_noise(start_sitl: StartSitl, kind: str) -> None:
+async def test_sensor_readings_match_the_field_within_noise(serve_sitl: ServeSitl, kind: str) -> None:
     """Each reading is within 4 sd (+1 cm rounding) of the field; the errors have about the noise's sd."""
-    sensor_kind = "depth" if kind == "DISTANCE_SENSOR" else "named_value"
-    pairs = await drive_and_collect(
-        start_sitl,
-        kind,
-        SitlOptions(start_x_m=5.0, start_y_m=5.0, sensor_kind=sensor_kind, sensor_noise_sd=NOISE_SD),
-    )
+    sensor_kind: SensorKind = "depth" if kind == "DISTANCE_SENSOR" else "named_value"
+    options = SitlOptions(start_x_m=5.0, start_y_m=5.0, sensor_kind=sensor_kind, sensor_noise_sd=NOISE_SD)
+    pairs = await drive_and_collect(serve_sitl, kind, options)
     errors = [reading - truth for reading, truth in pairs]
     assert max(abs(e) for e in errors) < 4 * NOISE_SD + 0.01
     assert statistics.pstdev(errors) == pytest.approx(NOISE_SD, rel=0.35)
@@ -57,9 +56,9 @@ async def test_sensor_readings_match_the_field_within_noise(start_sitl: StartSit
 
 
 @pytest.mark.network
-async def test_sensor_rate_is_five_hertz(start_sitl: StartSitl) -> None:
+async def test_sensor_rate_is_five_hertz(serve_sitl: ServeSitl) -> None:
     """DISTANCE_SENSOR arrives every 200 ms of sim time."""
-    async with start_sitl() as run:
+    async with serve_sitl() as run:
         first = await run.gcs.wait_for("DISTANCE_SENSOR")
         second = await run.gcs.wait_for("DISTANCE_SENSOR")
         third = await run.gcs.wait_for("DISTANCE_SENSOR")
@@ -82,12 +81,43 @@ def test_sensor_sends_nothing_over_land_in_process() -> None:
     """Driving from x = -10 (land) to 10 (water): no reading west of x = 0, every one east of it."""
     sitl = SitlOptions(start_x_m=-10.0, start_y_m=0.0, start_heading_deg=90.0, sensor_noise_sd=0.0)
     sim = SitlSimulator(sitl, VesselOptions(), HalfLand())
-    sim.autopilot.set_mode(RoverMode.GUIDED, sim.time_s)
+    sim.autopilot.set_mode(RoverMode.GUIDED)
     sim.autopilot.arm(True)
     sim.autopilot.guided_position(10.0, 0.0, sim.time_s)
     sim.advance(30.0)
     samples = sim.drain_samples()
-    assert samples and all(s.x_m >= 0.0 and s.value == -5.0 for s in samples)
+    assert samples
+    assert all(s.x_m >= 0.0 and s.value == -5.0 for s in samples)
     assert sim.sensor.dropped > 10
     assert sim.sensor.taken == len(samples)
     assert sim.drain_samples() == []
+
+
+@pytest.mark.network
+async def test_sensor_reads_swan_bathymetry_in_lockstep(
+    shared_data: Path, ground_station: GroundStation
+) -> None:
+    """In lockstep on the Melville Water raster, each DISTANCE_SENSOR depth is -z at the boat, to 1 cm."""
+    field = load_raster(shared_data / "swan-sc2010" / "melville-1km-2m.npz")
+    sitl = SitlOptions(start_x_m=400.0, start_y_m=400.0, sensor_noise_sd=0.0)
+    sim = SitlSimulator(sitl, VesselOptions(), field)
+    async with SitlServer(sim, f"udpout:127.0.0.1:{ground_station.port}") as server:
+        server.advance(0.0)
+        ground_station.drain()
+        sim.autopilot.arm(True)
+        sim.autopilot.set_mode(RoverMode.GUIDED)
+        sim.autopilot.guided_position(440.0, 430.0, sim.time_s)
+        depths: dict[int, float] = {}
+        positions: dict[int, tuple[float, float]] = {}
+        for _ in range(60):
+            server.advance(1.0)
+            for msg in ground_station.drain():
+                if msg.get_type() == "DISTANCE_SENSOR":
+                    depths[msg.time_boot_ms] = msg.current_distance / 100.0
+                elif msg.get_type() == "GLOBAL_POSITION_INT":
+                    positions[msg.time_boot_ms] = local_of(sim, msg)
+    common = sorted(depths.keys() & positions.keys())
+    assert len(common) > 100
+    truth = -field.sample(np.array([positions[t] for t in common]))
+    assert np.max(np.abs(np.array([depths[t] for t in common]) - truth)) < 0.011
+    assert np.ptp(truth) > 0.1  # the boat crossed changing depths

@@ -15,6 +15,7 @@ Behaviour, following ArduPilot Rover:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -132,7 +133,7 @@ class Autopilot:
         speed = self.cruise_speed_mps if self.speed_override_mps is None else self.speed_override_mps
         return min(speed, self.max_speed_mps)
 
-    def set_mode(self, number: int, now_s: float) -> Result:
+    def set_mode(self, number: int) -> Result:
         """Switch mode; FAILED for a mode number the SITL does not implement or AUTO without a mission."""
         try:
             mode = RoverMode(number)
@@ -144,7 +145,7 @@ class Autopilot:
             self._say(Severity.WARNING, "Mode change to AUTO failed: no mission")
             return Result.FAILED
         if mode != self.mode or mode == RoverMode.AUTO:
-            self._enter(mode, now_s)
+            self._enter(mode)
         return Result.ACCEPTED
 
     def arm(self, arm: bool) -> Result:
@@ -193,19 +194,23 @@ class Autopilot:
         if self.mode != RoverMode.GUIDED:
             if not change_mode:
                 return Result.DENIED
-            self._enter(RoverMode.GUIDED, now_s)
+            self._enter(RoverMode.GUIDED)
         if math.isfinite(speed_mps) and speed_mps > 0.0:
             self.speed_override_mps = min(speed_mps, self.max_speed_mps)
         self.guided_position(x_m, y_m, now_s)
         return Result.ACCEPTED
 
-    def start_mission(self, first_seq: int, now_s: float) -> Result:
+    def start_mission(self, first_seq: int) -> Result:
         """MISSION_START: AUTO from `first_seq` (1 when 0)."""
         if len(self.mission.items) <= 1:
             self._say(Severity.WARNING, "Mission start failed: no mission")
             return Result.FAILED
-        self._enter(RoverMode.AUTO, now_s)
-        return self.set_mission_current(max(1, first_seq))
+        first_seq = max(1, first_seq)
+        if first_seq >= len(self.mission.items):
+            return Result.DENIED
+        self._enter(RoverMode.AUTO)
+        self._go_to_item(first_seq)
+        return Result.ACCEPTED
 
     def set_mission_current(self, seq: int) -> Result:
         if not 0 <= seq < len(self.mission.items):
@@ -220,9 +225,8 @@ class Autopilot:
     # -- the control loop ------------------------------------------------------------------------------
 
     def update(self, now_s: float) -> None:
-        """Set the model's command for the next physics step."""
-        command = self._mode_command(now_s)
-        self.model.command = command if self.armed else Stop()
+        """Set the model's command for the next physics step (motors off while disarmed: no mission runs)."""
+        self.model.command = self._mode_command(now_s) if self.armed else Stop()
 
     def _mode_command(self, now_s: float) -> VesselCommand:
         mode = self.mode
@@ -245,6 +249,8 @@ class Autopilot:
                 logger.info("guided target not refreshed for %.1f s: stopping", self.guided_timeout_s)
                 self._timed_out = True
             return Stop()
+        if isinstance(target.command, GoTo):  # DO_CHANGE_SPEED applies to the target being driven to
+            return dataclasses.replace(target.command, speed_mps=self.speed_mps)
         return target.command
 
     def _auto_command(self, now_s: float) -> VesselCommand:
@@ -301,7 +307,7 @@ class Autopilot:
     def _hold_position(self) -> VesselCommand:
         return GoTo(*self._hold_xy, self.speed_mps, self.loiter_radius_m)
 
-    def _enter(self, mode: RoverMode, now_s: float) -> None:
+    def _enter(self, mode: RoverMode) -> None:
         logger.info("mode %s -> %s", self.mode.name, mode.name)
         self.mode = mode
         self._guided = None
@@ -309,7 +315,6 @@ class Autopilot:
         if mode == RoverMode.AUTO:
             self._mission_version = self.mission.version
             self._go_to_item(self.mission_seq if 1 <= self.mission_seq < len(self.mission.items) else 1)
-        del now_s
 
     def _set_guided(self, command: VesselCommand, now_s: float, times_out: bool) -> None:
         self._guided = _GuidedTarget(command, now_s, times_out)

@@ -89,8 +89,8 @@ class SitlOptions:
     origin_lat_deg: float = _ranged(-32.02, -90.0, 90.0)
     origin_lon_deg: float = _ranged(115.83, -180.0, 180.0)
     origin_alt_m: float = _ranged(0.0, -1000.0, 10000.0)
-    start_x_m: float = 0.0
-    start_y_m: float = 0.0
+    start_x_m: float = 5.0
+    start_y_m: float = 5.0
     start_heading_deg: float = _ranged(0.0, -360.0, 360.0)
     """Compass heading: degrees clockwise from north."""
     heartbeat_rate_hz: float = _ranged(1.0, 0.0, 50.0, open_low=True)
@@ -105,7 +105,10 @@ class SitlOptions:
     sensor_noise_sd: float = _ranged(0.05, 0.0, 1.0e6)
     """Standard deviation of the sensor's noise, in the field's units (metres of depth)."""
     sensor_kind: SensorKind = "depth"
-    """`depth`: DISTANCE_SENSOR with depth = -field in cm; `named_value`: NAMED_VALUE_FLOAT of the field."""
+    """`depth`: DISTANCE_SENSOR with depth = -field in cm; `named_value`: NAMED_VALUE_FLOAT of the field.
+
+    Where the field is NaN (land, or off the map) nothing is sent, as a sounder with no echo; a depth
+    outside [sensor_min_depth_m, sensor_max_depth_m] is not sent either (counted as out of range)."""
     sensor_name: str = "FIELD"
     """NAMED_VALUE_FLOAT name (at most 10 characters)."""
     sensor_min_depth_m: float = _ranged(0.1, 0.0, 655.0)

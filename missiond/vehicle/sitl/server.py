@@ -25,7 +25,7 @@ from typing import Any, Self
 
 from missiond.clock import Clock
 from missiond.vehicle.sitl import telemetry as tm
-from missiond.vehicle.sitl.autopilot import CurrentItemChanged, ItemReached, Result, StatusText
+from missiond.vehicle.sitl.autopilot import CurrentItemChanged, ItemReached, Result, RoverMode, StatusText
 from missiond.vehicle.sitl.mission import (
     MAX_ITEMS,
     MISSION_ACCEPTED,
@@ -90,7 +90,8 @@ class _Command:
     """COMMAND_LONG and COMMAND_INT in one shape; for COMMAND_INT, param5/6 are x, y in degrees."""
 
     command: int
-    params: tuple[float, float, float, float, float, float, float]
+    params: tuple[float, ...]
+    """param1..param7 (seven values)."""
     frame: int | None
     sender: tuple[int, int]
 
@@ -144,6 +145,7 @@ class SitlServer:
             "MISSION_ACK": self._on_ignored,
             "TIMESYNC": self._on_timesync,
         }
+        self._commands = self._command_table()
 
     # -- lifecycle -------------------------------------------------------------------------------------
 
@@ -157,7 +159,8 @@ class SitlServer:
         self.close()
 
     def open(self) -> None:
-        """Bind the socket on 127.0.0.1 and start reading it; telemetry starts with `serve` or `advance`."""
+        """Bind the socket on 127.0.0.1 and read it as data arrives (inside an event loop; outside one,
+        `advance` reads it); telemetry starts with the first `serve` or `advance`."""
         if self._sock is not None:
             return
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -168,8 +171,12 @@ class SitlServer:
             sock.bind(("127.0.0.1", 0))
             self._peer = (self.endpoint.host, self.endpoint.port)
         self._sock = sock
-        self._loop = asyncio.get_running_loop()
-        self._loop.add_reader(sock.fileno(), self.poll)
+        try:
+            self._loop = asyncio.get_running_loop()
+        except RuntimeError:  # synchronous lockstep use: `advance` reads the socket itself
+            self._loop = None
+        if self._loop is not None:
+            self._loop.add_reader(sock.fileno(), self.poll)
         logger.info(
             "SITL system %d on %s (local %s:%d)", self.system_id, self.endpoint.url, *self.local_address
         )
@@ -207,8 +214,9 @@ class SitlServer:
             for task in (runner, stop_wait):
                 task.cancel()
             await asyncio.gather(runner, stop_wait, return_exceptions=True)
-        if runner.done() and not runner.cancelled() and runner.exception() is not None:
-            raise runner.exception()  # type: ignore[misc]
+        failure = runner.exception() if runner.done() and not runner.cancelled() else None
+        if failure is not None:
+            raise failure
 
     async def _follow(self, clock: Clock) -> None:
         # The sleep is awaited in this task, not wrapped in another, so on a lockstep clock it is
@@ -267,12 +275,12 @@ class SitlServer:
                 self.stats.rx_own_system += 1
                 logger.warning("ignoring %s claiming our own system id %d", msg.get_type(), self.system_id)
                 continue
-            if self._peer != addr:
-                logger.info("MAVLink peer is now %s:%d (system %d)", *addr, msg.get_srcSystem())
-                self._peer = addr
             if not self._for_us(msg):
                 self.stats.rx_wrong_target += 1
                 continue
+            if self._peer != addr:
+                logger.info("MAVLink peer is now %s:%d (system %d)", *addr, msg.get_srcSystem())
+                self._peer = addr
             handler = self._handlers.get(msg.get_type())
             if handler is None:
                 self.stats.rx_unhandled += 1
@@ -306,15 +314,15 @@ class SitlServer:
     def _on_command_long(self, msg: MavMessage) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        self._run_command(_Command(msg.command, tuple(float(p) for p in params), None, sender))  # type: ignore[arg-type]
+        self._run_command(_Command(int(msg.command), tuple(float(p) for p in params), None, sender))
 
     def _on_command_int(self, msg: MavMessage) -> None:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        self._run_command(_Command(msg.command, tuple(float(p) for p in params), int(msg.frame), sender))  # type: ignore[arg-type]
+        self._run_command(_Command(int(msg.command), tuple(float(p) for p in params), int(msg.frame), sender))
 
     def _run_command(self, cmd: _Command) -> None:
-        handler = self._command_handlers().get(cmd.command)
+        handler = self._commands.get(cmd.command)
         if handler is None:
             result = Result.UNSUPPORTED
             follow_up = None
@@ -332,7 +340,7 @@ class SitlServer:
             logger.info("command %d: %s", command, result.name)
         self._send(mavlink.MAVLink_command_ack_message(command, int(result), 0, 0, sender[0], sender[1]))
 
-    def _command_handlers(self) -> dict[int, Callable[[_Command], tuple[Result, MavMessage | None]]]:
+    def _command_table(self) -> dict[int, Callable[[_Command], tuple[Result, MavMessage | None]]]:
         return {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
@@ -358,7 +366,7 @@ class SitlServer:
             return Result.DENIED, None
         if not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return Result.DENIED, None
-        return self.sim.autopilot.set_mode(int(custom_mode), self.sim.time_s), None
+        return self.sim.autopilot.set_mode(int(custom_mode)), None
 
     def _cmd_reposition(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         lat, lon = cmd.params[4], cmd.params[5]
@@ -375,7 +383,7 @@ class SitlServer:
 
     def _cmd_mission_start(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         first = int(cmd.params[0]) if math.isfinite(cmd.params[0]) and cmd.params[0] >= 0 else 0
-        return self.sim.autopilot.start_mission(first, self.sim.time_s), None
+        return self.sim.autopilot.start_mission(first), None
 
     def _cmd_set_mission_current(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         if not math.isfinite(cmd.params[0]):
@@ -384,7 +392,7 @@ class SitlServer:
 
     def _cmd_rtl(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         del cmd
-        return self.sim.autopilot.set_mode(11, self.sim.time_s), None
+        return self.sim.autopilot.set_mode(RoverMode.RTL), None
 
     def _cmd_set_message_interval(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         msg_id, interval_us = cmd.params[0], cmd.params[1]
@@ -412,8 +420,10 @@ class SitlServer:
 
     def _cmd_request_message(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         msg_id = int(cmd.params[0]) if math.isfinite(cmd.params[0]) else -1
-        message = self._build(msg_id)
-        return (Result.ACCEPTED, message) if message is not None else (Result.UNSUPPORTED, None)
+        builder = tm.BUILDERS.get(msg_id)
+        if builder is None:
+            return Result.UNSUPPORTED, None
+        return Result.ACCEPTED, builder(self.sim, tm.observe(self.sim))
 
     def _cmd_request_capabilities(self, cmd: _Command) -> tuple[Result, MavMessage | None]:
         del cmd
@@ -428,9 +438,7 @@ class SitlServer:
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self._ack(mavlink.MAV_CMD_DO_SET_MODE, Result.DENIED, sender)
             return
-        self._ack(
-            mavlink.MAV_CMD_DO_SET_MODE, self.sim.autopilot.set_mode(msg.custom_mode, self.sim.time_s), sender
-        )
+        self._ack(mavlink.MAV_CMD_DO_SET_MODE, self.sim.autopilot.set_mode(msg.custom_mode), sender)
 
     # -- guided targets --------------------------------------------------------------------------------
 
@@ -534,38 +542,9 @@ class SitlServer:
                 stream.next_due_s = now + stream.interval_s
         if not due:
             return
-        obs = self.sim.model.observe()
-        lat, lon, _ = self.sim.frame.to_geodetic(obs.x_m, obs.y_m)
+        fix = tm.observe(self.sim)
         for msg_id in due:
-            self._send(self._build(msg_id, (lat, lon), (obs.x_m, obs.y_m), obs.heading_rad))
-
-    def _build(
-        self,
-        msg_id: int,
-        lat_lon: tuple[float, float] | None = None,
-        xy: tuple[float, float] | None = None,
-        heading_rad: float | None = None,
-    ) -> MavMessage | None:
-        sim = self.sim
-        if lat_lon is None or xy is None or heading_rad is None:
-            obs = sim.model.observe()
-            lat, lon, _ = sim.frame.to_geodetic(obs.x_m, obs.y_m)
-            lat_lon, xy, heading_rad = (lat, lon), (obs.x_m, obs.y_m), obs.heading_rad
-        builders: dict[int, Callable[[], MavMessage]] = {
-            tm.HEARTBEAT: lambda: tm.heartbeat(sim),
-            tm.SYS_STATUS: lambda: tm.sys_status(sim),
-            tm.MISSION_CURRENT: lambda: tm.mission_current(sim),
-            tm.GPS_RAW_INT: lambda: tm.gps_raw_int(sim, lat_lon),
-            tm.GLOBAL_POSITION_INT: lambda: tm.global_position_int(sim, lat_lon, heading_rad),
-            tm.LOCAL_POSITION_NED: lambda: tm.local_position_ned(sim, xy),
-            tm.ATTITUDE: lambda: tm.attitude(sim, heading_rad),
-            tm.VFR_HUD: lambda: tm.vfr_hud(sim, heading_rad),
-            tm.HOME_POSITION: lambda: tm.home_position(sim),
-            tm.GPS_GLOBAL_ORIGIN: lambda: tm.gps_global_origin(sim),
-            tm.AUTOPILOT_VERSION: lambda: tm.autopilot_version(sim),
-        }
-        builder = builders.get(msg_id)
-        return builder() if builder is not None else None
+            self._send(tm.BUILDERS[msg_id](self.sim, fix))
 
     def _publish(self, events: list[SimEvent]) -> None:
         for event in events:

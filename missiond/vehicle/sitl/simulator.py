@@ -40,7 +40,7 @@ class SitlSimulator:
     Example (lockstep, in-process):
         >>> sim = SitlSimulator(SitlOptions(), VesselOptions(), SyntheticField())
         >>> sim.autopilot.arm(True)
-        >>> sim.autopilot.set_mode(RoverMode.GUIDED, sim.time_s)
+        >>> sim.autopilot.set_mode(RoverMode.GUIDED)
         >>> sim.autopilot.guided_position(20.0, 0.0, sim.time_s)
         >>> sim.advance(30.0)
     """

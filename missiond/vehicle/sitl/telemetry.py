@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from missiond.vehicle.sitl.autopilot import RoverMode
@@ -52,7 +54,24 @@ def _e7(angle_deg: float) -> int:
     return round(angle_deg * 1e7)
 
 
-def heartbeat(sim: SitlSimulator) -> MavMessage:
+@dataclass(frozen=True)
+class Fix:
+    """One reading of the boat's GPS and compass (noise included), shared by a batch of telemetry."""
+
+    lat_deg: float
+    lon_deg: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+
+
+def observe(sim: SitlSimulator) -> Fix:
+    obs = sim.model.observe()
+    lat, lon, _ = sim.frame.to_geodetic(obs.x_m, obs.y_m)
+    return Fix(lat, lon, obs.x_m, obs.y_m, obs.heading_rad)
+
+
+def heartbeat(sim: SitlSimulator, fix: Fix) -> MavMessage:
     ap = sim.autopilot
     base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if ap.mode in _GUIDED_MODES:
@@ -67,21 +86,20 @@ def heartbeat(sim: SitlSimulator) -> MavMessage:
     )
 
 
-def sys_status(sim: SitlSimulator) -> MavMessage:
-    del sim
+def sys_status(sim: SitlSimulator, fix: Fix) -> MavMessage:
     return mavlink.MAVLink_sys_status_message(
         _SENSORS, _SENSORS, _HEALTHY, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0
     )
 
 
-def gps_raw_int(sim: SitlSimulator, obs_lat_lon: tuple[float, float]) -> MavMessage:
+def gps_raw_int(sim: SitlSimulator, fix: Fix) -> MavMessage:
     s, alt_mm = sim.state, round(sim.sitl.origin_alt_m * 1000.0)
     h_acc_mm = max(10, round(sim.model.position_noise_m * 1000.0))
     return mavlink.MAVLink_gps_raw_int_message(
         round(sim.time_s * 1e6),
         mavlink.GPS_FIX_TYPE_3D_FIX,
-        _e7(obs_lat_lon[0]),
-        _e7(obs_lat_lon[1]),
+        _e7(fix.lat_deg),
+        _e7(fix.lon_deg),
         alt_mm,
         70,
         120,
@@ -97,47 +115,44 @@ def gps_raw_int(sim: SitlSimulator, obs_lat_lon: tuple[float, float]) -> MavMess
     )
 
 
-def global_position_int(
-    sim: SitlSimulator, obs_lat_lon: tuple[float, float], heading_rad: float
-) -> MavMessage:
+def global_position_int(sim: SitlSimulator, fix: Fix) -> MavMessage:
     s, alt_mm = sim.state, round(sim.sitl.origin_alt_m * 1000.0)
     return mavlink.MAVLink_global_position_int_message(
         sim.time_boot_ms,
-        _e7(obs_lat_lon[0]),
-        _e7(obs_lat_lon[1]),
+        _e7(fix.lat_deg),
+        _e7(fix.lon_deg),
         alt_mm,
         0,
         round(s.vn_mps * 100.0),
         round(s.ve_mps * 100.0),
         0,
-        _cdeg(heading_rad),
+        _cdeg(fix.heading_rad),
     )
 
 
-def local_position_ned(sim: SitlSimulator, obs_xy: tuple[float, float]) -> MavMessage:
+def local_position_ned(sim: SitlSimulator, fix: Fix) -> MavMessage:
     s = sim.state
     return mavlink.MAVLink_local_position_ned_message(
-        sim.time_boot_ms, obs_xy[1], obs_xy[0], 0.0, s.vn_mps, s.ve_mps, 0.0
+        sim.time_boot_ms, fix.y_m, fix.x_m, 0.0, s.vn_mps, s.ve_mps, 0.0
     )
 
 
-def attitude(sim: SitlSimulator, heading_rad: float) -> MavMessage:
-    yaw = math.atan2(math.sin(heading_rad), math.cos(heading_rad))  # ArduPilot reports yaw in (-π, π]
-    return mavlink.MAVLink_attitude_message(
-        sim.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, sim.state.yaw_rate_radps
-    )
+def attitude(sim: SitlSimulator, fix: Fix) -> MavMessage:
+    yaw = math.atan2(math.sin(fix.heading_rad), math.cos(fix.heading_rad))  # ArduPilot's yaw is in (-π, π]
+    r = sim.state.yaw_rate_radps
+    return mavlink.MAVLink_attitude_message(sim.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, r)
 
 
-def vfr_hud(sim: SitlSimulator, heading_rad: float) -> MavMessage:
+def vfr_hud(sim: SitlSimulator, fix: Fix) -> MavMessage:
     s = sim.state
     throttle = round(100.0 * max(0.0, s.surge_mps) / sim.vessel.max_speed_mps)
-    heading_deg = round(math.degrees(heading_rad)) % 360
+    heading_deg = round(math.degrees(fix.heading_rad)) % 360
     return mavlink.MAVLink_vfr_hud_message(
         s.ground_speed_mps, s.ground_speed_mps, heading_deg, throttle, sim.sitl.origin_alt_m, 0.0
     )
 
 
-def mission_current(sim: SitlSimulator) -> MavMessage:
+def mission_current(sim: SitlSimulator, fix: Fix | None = None) -> MavMessage:
     total = max(0, len(sim.mission.items) - 1)
     ap = sim.autopilot
     if total == 0:
@@ -149,7 +164,7 @@ def mission_current(sim: SitlSimulator) -> MavMessage:
     return mavlink.MAVLink_mission_current_message(ap.mission_seq, total, state, 0)
 
 
-def home_position(sim: SitlSimulator) -> MavMessage:
+def home_position(sim: SitlSimulator, fix: Fix | None = None) -> MavMessage:
     x_m, y_m = sim.autopilot.home_xy
     lat, lon, alt = sim.frame.to_geodetic(x_m, y_m)
     return mavlink.MAVLink_home_position_message(
@@ -158,18 +173,34 @@ def home_position(sim: SitlSimulator) -> MavMessage:
     )  # fmt: skip
 
 
-def gps_global_origin(sim: SitlSimulator) -> MavMessage:
+def gps_global_origin(sim: SitlSimulator, fix: Fix | None = None) -> MavMessage:
     o = sim.sitl
     return mavlink.MAVLink_gps_global_origin_message(
         _e7(o.origin_lat_deg), _e7(o.origin_lon_deg), round(o.origin_alt_m * 1000.0), round(sim.time_s * 1e6)
     )
 
 
-def autopilot_version(sim: SitlSimulator) -> MavMessage:
+def autopilot_version(sim: SitlSimulator, fix: Fix | None = None) -> MavMessage:
     zeros8 = [0] * 8
     return mavlink.MAVLink_autopilot_version_message(
         _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, sim.sitl.system_id
     )
+
+
+BUILDERS: dict[int, Callable[[SitlSimulator, Fix], MavMessage]] = {
+    HEARTBEAT: heartbeat,
+    SYS_STATUS: sys_status,
+    MISSION_CURRENT: mission_current,
+    GPS_RAW_INT: gps_raw_int,
+    GLOBAL_POSITION_INT: global_position_int,
+    LOCAL_POSITION_NED: local_position_ned,
+    ATTITUDE: attitude,
+    VFR_HUD: vfr_hud,
+    HOME_POSITION: home_position,
+    GPS_GLOBAL_ORIGIN: gps_global_origin,
+    AUTOPILOT_VERSION: autopilot_version,
+}
+"""The messages the SITL can send by id (streamed, or on MAV_CMD_REQUEST_MESSAGE)."""
 
 
 def home_item(sim: SitlSimulator) -> MissionItem:

@@ -1,0 +1,86 @@
+"""StreamingSGP against batch SGPR, SGPR against ExactGP, ExactGP against the closed form."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from missiond.gp import SGPR, ExactGP, Hyperparameters, StreamingSGP
+
+from .conftest import FloatArray, random_points
+
+
+@pytest.mark.parametrize("k", [2, 3, 7, 20])
+def test_streaming_in_k_batches_equals_batch_sgpr(
+    k: int, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
+) -> None:
+    """With fixed hyperparameters and fixed Z, k streamed batches give batch SGPR's posterior."""
+    x, y = batch_data
+    z = random_points(40, seed=3)
+    xs = random_points(500, seed=4)
+    ref = SGPR(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    ref.update(x, y)
+    gp = StreamingSGP(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    total = 0.0
+    for part in np.array_split(np.random.default_rng(k).permutation(400), k):
+        rep = gp.update(x[part], y[part])
+        assert rep.bound is not None
+        total += rep.bound
+    m_ref, v_ref = ref.predict(xs)
+    m, v = gp.predict(xs)
+    # tolerance report: measured max |diff| ~1e-10 (mean) and ~1e-15 (variance)
+    np.testing.assert_allclose(m, m_ref, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-6)
+    assert np.isfinite(total)
+
+
+def test_streaming_bounds_sum_to_batch_bound(
+    hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
+) -> None:
+    """The online bounds of k batches sum to the collapsed bound of all the data (fixed hypers, fixed Z)."""
+    x, y = batch_data
+    z = random_points(40, seed=3)
+    ref = SGPR(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    batch_bound = ref.update(x, y).bound
+    gp = StreamingSGP(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    bounds = [gp.update(x[i : i + 50], y[i : i + 50]).bound for i in range(0, 400, 50)]
+    assert all(b is not None for b in bounds)
+    assert batch_bound is not None
+    assert sum(b for b in bounds if b is not None) == pytest.approx(batch_bound, rel=1e-9)
+
+
+def test_sgpr_with_inducing_at_data_equals_exact_gp(hyper: Hyperparameters) -> None:
+    """SGPR with Z = X reproduces ExactGP's mean and variance."""
+    x = random_points(60, seed=5)
+    y = -8.0 + np.sin(x[:, 0] / 9.0)
+    xs = random_points(200, seed=6)
+    exact = ExactGP(hyperparameters=hyper, learn_hyperparameters=False)
+    exact.update(x, y)
+    sparse = SGPR(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=x, jitter=1e-12)
+    sparse.update(x, y)
+    m_e, v_e = exact.predict(xs)
+    m_s, v_s = sparse.predict(xs)
+    # tolerance report: jitter 1e-12 on K_uu; measured max |diff| ~1e-9
+    np.testing.assert_allclose(m_s, m_e, atol=1e-6)
+    np.testing.assert_allclose(v_s, v_e, atol=1e-6)
+
+
+def test_exact_gp_equals_closed_form_posterior(hyper: Hyperparameters) -> None:
+    """ExactGP's mean and latent variance equal the textbook formulas computed with numpy."""
+    x = random_points(80, seed=7)
+    y = -8.0 + np.cos(x[:, 1] / 11.0) + 0.1 * np.random.default_rng(0).standard_normal(80)
+    xs = random_points(100, seed=8)
+    gp = ExactGP(hyperparameters=hyper, learn_hyperparameters=False, jitter=0.0)
+    gp.update(x, y)
+    ls = np.array(hyper.lengthscale_m)
+
+    def k(a: FloatArray, b: FloatArray) -> FloatArray:
+        out: FloatArray = hyper.outputscale * np.exp(-0.5 * (((a[:, None] - b[None]) / ls) ** 2).sum(-1))
+        return out
+
+    Ky = k(x, x) + hyper.noise_sd**2 * np.eye(80)
+    mean = hyper.mean + k(xs, x) @ np.linalg.solve(Ky, y - hyper.mean)
+    var = hyper.outputscale - np.einsum("ij,ji->i", k(xs, x), np.linalg.solve(Ky, k(x, xs)))
+    m, v = gp.predict(xs)
+    np.testing.assert_allclose(m, mean, atol=1e-9)
+    np.testing.assert_allclose(v, var, atol=1e-9)

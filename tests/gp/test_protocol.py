@@ -1,0 +1,95 @@
+"""The Regressor interface, determinism and the update report."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from missiond.gp import SGPR, SVGP, ExactGP, Regressor, StreamingSGP, UpdateReport
+
+from .conftest import random_points, synthetic_field
+
+MODELS: list[type[Any]] = [StreamingSGP, ExactGP, SVGP, SGPR]
+
+
+@pytest.mark.parametrize("cls", MODELS)
+def test_models_satisfy_regressor_protocol(cls: type[Any]) -> None:
+    """Every model is a Regressor and returns float64 arrays of the query's length."""
+    gp = cls(seed=0, steps_per_update=2)
+    assert isinstance(gp, Regressor)
+    x = random_points(50, seed=0)
+    rep = gp.update(x, synthetic_field(x))
+    assert isinstance(rep, UpdateReport)
+    assert rep.n_batch == 50
+    assert rep.n_seen == 50
+    mean, var = gp.predict(random_points(7, seed=1))
+    assert mean.dtype == np.float64
+    assert var.dtype == np.float64
+    assert mean.shape == var.shape == (7,)
+
+
+@pytest.mark.parametrize("cls", MODELS)
+def test_updates_are_deterministic(cls: type[Any]) -> None:
+    """Two models with the same seed and data agree bit for bit."""
+    xs = random_points(40, seed=2)
+    out = []
+    for _ in range(2):
+        gp = cls(seed=5, steps_per_update=3)
+        for k in range(3):
+            x = random_points(30, seed=10 + k)
+            gp.update(x, synthetic_field(x))
+        out.append(gp.predict(xs))
+    assert np.array_equal(out[0][0], out[1][0])
+    assert np.array_equal(out[0][1], out[1][1])
+
+
+def test_report_figures_for_streaming_sgp() -> None:
+    """The report carries sizes, steps, the bound and the inducing stop reason."""
+    gp = StreamingSGP(seed=0, steps_per_update=4, inducing_ratio=0.2)
+    x = random_points(100, seed=3)
+    rep = gp.update(x, synthetic_field(x))
+    assert (rep.n_batch, rep.n_seen, rep.m_inducing, rep.steps) == (100, 100, 20, 4)
+    assert rep.bound is not None
+    assert np.isfinite(rep.bound)
+    assert rep.seconds > 0
+    assert rep.inducing_stop_reason == "target"
+    assert not rep.inducing_stopped_early
+    assert rep.path == "first"
+    assert rep.hyperparameters == gp.hyperparameters
+    x2 = random_points(100, seed=4)
+    rep2 = gp.update(x2, synthetic_field(x2), learn=False)
+    assert rep2.steps == 0
+    assert rep2.path == "prefix"
+    assert rep2.m_inducing == 40
+    assert rep2.hyperparameters == rep.hyperparameters
+
+
+def test_inducing_cap_is_respected() -> None:
+    """max_inducing caps m in ratio mode."""
+    gp = StreamingSGP(seed=0, steps_per_update=0, max_inducing=25)
+    for k in range(4):
+        x = random_points(100, seed=20 + k)
+        rep = gp.update(x, synthetic_field(x))
+    assert rep.m_inducing == 25
+    assert gp.inducing_points.shape == (25, 2)
+
+
+def test_given_mean_is_kept_and_first_batch_mean_otherwise() -> None:
+    """A given prior mean is used as is; otherwise the first batch's mean is fixed for good."""
+    from missiond.gp import Hyperparameters
+
+    x = random_points(60, seed=6)
+    y = synthetic_field(x)
+    h = Hyperparameters((20.0, 20.0), 1.0, 0.1, mean=-3.0)
+    gp = StreamingSGP(hyperparameters=h, steps_per_update=3)
+    gp.update(x, y)
+    assert gp.hyperparameters is not None
+    assert gp.hyperparameters.mean == -3.0
+    auto = StreamingSGP(steps_per_update=3)
+    auto.update(x, y)
+    x2 = random_points(60, seed=7)
+    auto.update(x2, synthetic_field(x2) + 5.0)
+    assert auto.hyperparameters is not None
+    assert auto.hyperparameters.mean == float(np.mean(y))

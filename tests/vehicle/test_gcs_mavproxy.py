@@ -1,0 +1,91 @@
+"""MAVProxy, headless, against the GCS link: it sees the boat, switches its mode and pauses the mission."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+
+import pytest
+
+from missiond.clock import ScaledClock
+from missiond.vehicle.adapter import PathFollower
+from missiond.vehicle.gcs import GcsLink
+from missiond.vehicle.link import MavlinkLink
+from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
+from tests.vehicle.link_support import SCALE, MavProxy, SitlProcess, eventually, free_udp_port, start_sitl
+
+__all__ = ["start_sitl"]
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+
+@pytest.fixture
+async def mavproxy_factory(tmp_path: Path) -> AsyncIterator[Callable[[int], Awaitable[MavProxy]]]:
+    """Start MAVProxy against a GCS port; every one started is stopped afterwards."""
+    started: list[MavProxy] = []
+
+    async def start(port: int) -> MavProxy:
+        proxy = await MavProxy.start(port, tmp_path)
+        started.append(proxy)
+        return proxy
+
+    yield start
+    for proxy in started:
+        await proxy.stop()
+
+
+async def test_mavproxy_sees_switches_and_pauses(
+    start_sitl: Callable[..., SitlProcess], mavproxy_factory: Callable[[int], Awaitable[MavProxy]]
+) -> None:
+    """MAVProxy sees the boat, pauses, resumes and aborts it, switches its mode, downloads the path."""
+    vehicle_port, gcs_port = free_udp_port(), free_udp_port()
+    start_sitl(vehicle_port)
+    clock = ScaledClock(SCALE)
+    link_options = LinkOptions(url=f"udpin:127.0.0.1:{vehicle_port}", allow_arm=True, connect_timeout_s=100.0)
+    async with (
+        MavlinkLink(link_options, clock) as link,
+        GcsLink(link, GcsOptions(url=f"udpout:127.0.0.1:{gcs_port}"), clock) as gcs,
+        PathFollower(link, GuidanceOptions(), clock) as follower,
+    ):
+        obeying = asyncio.get_running_loop().create_task(follower.obey(gcs.commands()))
+        fix = await anext(link.positions())
+        path = [fix.xy, (fix.x_m, fix.y_m + 1000.0)]
+        await follower.start(path)
+        gcs.set_path(path)
+        gcs.mission_event("started")
+
+        def speed() -> float:
+            return link.last_fix.speed_mps if link.last_fix is not None else 0.0
+
+        proxy = await mavproxy_factory(gcs_port)
+        await proxy.wait_line(r"online system 1", 30.0)
+        await proxy.wait_line(r"Mode GUIDED", 10.0)
+        mark = await proxy.command("status GLOBAL_POSITION_INT")
+        await proxy.wait_line(r"GLOBAL_POSITION_INT \{.*lat : -320", 10.0, since=mark)
+
+        mark = await proxy.command("long DO_PAUSE_CONTINUE 0")
+        await proxy.wait_line(r"Mode HOLD", 10.0, since=mark)
+        await eventually(lambda: follower.state == "paused" and speed() < 0.1, 10.0, "the boat to stop")
+
+        mark = await proxy.command("long DO_PAUSE_CONTINUE 1")
+        await proxy.wait_line(r"Mode GUIDED", 10.0, since=mark)
+        await eventually(lambda: follower.state == "following" and speed() > 0.5, 10.0, "the boat to go on")
+
+        mark = await proxy.command("mode MANUAL")
+        await proxy.wait_line(r"Mode MANUAL", 10.0, since=mark)
+        await eventually(lambda: follower.state == "overridden", 10.0, "the mission to yield")
+        assert link.status is not None
+        assert link.status.mode == "MANUAL"
+
+        await proxy.command("set target_component 191")
+        mark = await proxy.command("wp list")
+        await proxy.wait_line(r"Saved 2 waypoints", 10.0, since=mark)
+
+        mark = await proxy.command("long DO_SET_MODE 1 4")  # HOLD, to our component: abort the mission
+        await proxy.wait_line(r"COMMAND_ACK: DO_SET_MODE: ACCEPTED", 10.0, since=mark)
+        await eventually(lambda: follower.state == "aborted", 10.0, "the mission to abort")
+        await eventually(lambda: link.status is not None and link.status.mode == "HOLD", 10.0, "HOLD")
+        assert gcs.stats.commands_accepted == 3
+        assert gcs.stats.to_vehicle > 0
+        obeying.cancel()

@@ -40,7 +40,7 @@ import torch
 from scipy.interpolate import RegularGridInterpolator
 
 from missiond.gp import SVGP, ExactGP, Hyperparameters, IllConditionedWarning, StreamingSGP
-from missiond.gp.bound import OldSummary, online_bound
+from missiond.gp.bound import OldSummary, online_bound, prefix_bound_value
 from missiond.gp.hyperparameters import RawHyperparameters
 
 FloatArray = npt.NDArray[np.float64]
@@ -65,7 +65,7 @@ class Config:
     checkpoints: tuple[int, ...]
 
 
-FULL = Config(10000, 1500, 5, 2, CHECKPOINTS)
+FULL = Config(10000, 1500, 10, 2, CHECKPOINTS)
 QUICK = Config(1000, 300, 2, 1, (250, 500, 1000))
 
 
@@ -222,13 +222,18 @@ def run_micro(cfg: Config) -> Result:
     Y = torch.as_tensor(yb - h.mean)
     raw = RawHyperparameters(h, gp.options.bounds())
 
-    def bound_grad() -> None:
+    def bound_grad(hand_written: bool) -> None:
         raw.raw.grad = None
         ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-        value = online_bound(X, Y, old.post.z, ls, os, sd, old, gp.options.jitter_policy(), True).value
+        jit = gp.options.jitter_policy()
+        if hand_written:  # what a learning step evaluates
+            value = prefix_bound_value(X, Y, old.post.z, ls, os, sd, old, jit)
+        else:  # autograd through the reference form
+            value = online_bound(X, Y, old.post.z, ls, os, sd, old, jit, True).value
         value.backward()  # type: ignore[no-untyped-call]
 
-    res.extra["bound_grad_s"] = median_time(bound_grad, 3)
+    res.extra["bound_grad_s"] = median_time(lambda: bound_grad(True), 3)
+    res.extra["bound_autograd_s"] = median_time(lambda: bound_grad(False), 3)
     res.extra["floor_s"] = median_time(lambda: floor(old, X, h), 5)
     res.extra["gpytorch_iter_s"] = gpytorch_iteration(
         x - gp._origin, y, z - gp._origin, h, cfg.gpytorch_iters
@@ -329,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nAt m = {m} (inducing grid over the window, n = {cfg.n_total}, state {e['state_mb']:.1f} MB):")
     print(f"  StreamingSGP update with {e['learned_steps']} learning steps  {e['learned_update_s']:8.3f} s")
     print(f"  StreamingSGP bound + gradient               {e['bound_grad_s']:8.3f} s")
+    print(f"    (autograd through the reference form      {e['bound_autograd_s']:8.3f} s)")
     print(f"  StreamingSGP fixed-hyperparameter update    {e['fixed_update_s']:8.3f} s")
     print(f"  GPyTorch SGPR iteration (n = {cfg.n_total})        {e['gpytorch_iter_s']:8.3f} s")
     print(f"  floor: m x m Cholesky + triangular solves   {e['floor_s']:8.3f} s")

@@ -92,4 +92,4 @@ def test_config_parse_value_reads_toml_literals() -> None:
 def test_config_reference_in_readme_is_current(repo_root: Path) -> None:
     """The README's configuration reference is the one generated from the dataclasses."""
     readme = (repo_root / "README.md").read_text()
-    assert reference_markdown() in readme, "regenerate: python -m missiond.config.reference README.md"
+    assert reference_markdown() in readme, "regenerate: python -m missiond.config README.md"

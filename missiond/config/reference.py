@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
-import sys
 from pathlib import Path
 from typing import Any, get_type_hints
 
@@ -71,9 +70,3 @@ def update_readme(path: Path) -> None:
     _, tail = rest.split(END, 1)
     path.write_text(head + START + reference_markdown() + END + tail)
 
-
-if __name__ == "__main__":
-    if len(sys.argv) > 1:
-        update_readme(Path(sys.argv[1]))
-    else:
-        print(reference_markdown(), end="")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -148,13 +149,94 @@ def online_bound(
             K_aa = rbf(z_a, z_a, lengthscale, outputscale) + j_b * torch.eye(p, dtype=x.dtype)
             trace = (old.M * K_aa).sum() - (AM * A_a).sum()
             value = value + old.const - 0.5 * trace
-    D = 0.5 * (D + D.mT)
-    L_D, j_D = robust_cholesky(
-        D, float(D.detach().diagonal().max()), 0.0, jitter.maximum, "D (posterior precision, whitened)"
-    )
+    L_D, j_D = _chol_precision(D, jitter)  # reads the lower triangle only: no need to symmetrise
     g = tri_solve(L_D, tri_solve(L_b, c))
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
     return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+
+
+def prefix_bound_value(
+    x: torch.Tensor,
+    y: torch.Tensor,
+    z_b: torch.Tensor,
+    lengthscale: torch.Tensor,
+    outputscale: torch.Tensor,
+    noise_sd: torch.Tensor,
+    old: OldSummary,
+    jitter: Jitter,
+) -> torch.Tensor:
+    r"""The online bound for Z_b = [Z_a; Z_new], in a form built for its gradient (learning steps).
+
+    With :math:`K = K'_{bb}`, :math:`\tilde M, \tilde\eta` = M, η padded with zeros to m_b, and
+    :math:`B = K_{bf}K_{fb}`: :math:`\Phi = L_b D L_b^T = K + B/s^2 + K\tilde M K`,
+    :math:`c = K_{bf}y/s^2 + K\tilde\eta`, so :math:`|g|^2 = c^T\Phi^{-1}c`,
+    :math:`2\sum\log\operatorname{diag}L_D = \log|\Phi| - \log|K|` and
+    :math:`\operatorname{tr}(A_fA_f^T) = \operatorname{tr}(K^{-1}B)/s^2`. The value equals
+    :func:`online_bound` with ``prefix=True``; the backward pass is written by hand
+    (:class:`_PrefixCore`): two Cholesky factorisations, two Cholesky inverses and three m x m
+    products per step instead of autograd through two factorisations and a congruence.
+    """
+    s2 = noise_sd * noise_sd
+    n = x.shape[0]
+    K = rbf(z_b, z_b, lengthscale, outputscale)
+    K_bf = rbf(z_b, x, lengthscale, outputscale)
+    core: torch.Tensor = _PrefixCore.apply(  # type: ignore[no-untyped-call]
+        K, K_bf, s2, y, old.M, old.eta, float(outputscale.detach()), jitter
+    )
+    value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2 - 0.5 * n * outputscale / s2
+    return value + old.const + core
+
+
+class _PrefixCore(torch.autograd.Function):
+    """½ cᵀΦ⁻¹c - ½ log|Φ| + ½ log|K| + ½ tr(K⁻¹B)/s² and its gradient in (K, K_bf, s²)."""
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        K: torch.Tensor,
+        K_bf: torch.Tensor,
+        s2: torch.Tensor,
+        y: torch.Tensor,
+        M: torch.Tensor | None,
+        eta: torch.Tensor,
+        scale: float,
+        jitter: Jitter,
+    ) -> torch.Tensor:
+        if M is None:
+            raise ValueError("old summary lacks M; build it with OldSummary.of(post, with_M=True)")
+        m, p = K.shape[0], M.shape[0]
+        L_K, j = robust_cholesky(K, scale, jitter.base, jitter.maximum, "K_bb (inducing covariance)")
+        Kj = K.clone()
+        Kj.diagonal().add_(j)
+        KM = Kj[:, :p] @ M  # K M~ (m x p): M~ is M padded with zeros
+        Phi = Kj + (K_bf @ K_bf.mT) / s2 + KM @ Kj[:p, :]
+        c = K_bf @ y / s2 + Kj[:, :p] @ eta
+        L_P, _ = _chol_precision(Phi, jitter)
+        v = torch.cholesky_solve(c.unsqueeze(-1), L_P).squeeze(-1)
+        W = torch.cholesky_solve(K_bf, L_K)  # K^-1 K_bf
+        value = 0.5 * (c @ v) - torch.log(torch.diagonal(L_P)).sum() + torch.log(torch.diagonal(L_K)).sum()
+        value = value + 0.5 * (W * K_bf).sum() / s2
+        ctx.save_for_backward(K_bf, s2, y, eta, L_K, L_P, KM, v, W)
+        ctx.p, ctx.m = p, m
+        return value
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        K_bf, s2, y, eta, L_K, L_P, KM, v, W = ctx.saved_tensors
+        p = ctx.p
+        G_P = torch.cholesky_inverse(L_P)
+        G_P.add_(torch.outer(v, v)).mul_(-0.5)  # dF/dPhi = -(vv^T + Phi^-1)/2
+        G_K = torch.cholesky_inverse(L_K).mul_(0.5)  # + K^-1 / 2
+        G_K.add_(G_P).addmm_(W, W.mT, alpha=-0.5 / float(s2))
+        GKM = G_P @ KM  # G_Phi K M~ (m x p); its transpose is M~ K G_Phi
+        G_K[:, :p] += GKM
+        G_K[:p, :] += GKM.mT
+        G_K[:, :p] += torch.outer(v, eta)
+        G_K = 0.5 * (G_K + G_K.mT)
+        GPK = G_P @ K_bf
+        G_bf = (torch.outer(v, y) + 2.0 * GPK + W) / s2
+        G_s2 = -(v @ (K_bf @ y)) / s2**2 - (GPK * K_bf).sum() / s2**2 - 0.5 * (W * K_bf).sum() / s2**2
+        return grad * G_K, grad * G_bf, grad * G_s2, None, None, None, None, None
 
 
 def extend_posterior(
@@ -210,9 +292,7 @@ def extend_posterior(
         D[p:, p:] = torch.eye(k, dtype=x.dtype)
     D = D + A_f @ A_f.mT
     D = 0.5 * (D + D.mT)
-    L_D, j_D = robust_cholesky(
-        D, float(D.detach().diagonal().max()), 0.0, jitter.maximum, "D (posterior precision, whitened)"
-    )
+    L_D, j_D = _chol_precision(D, jitter)
     rhs = A_f @ y / noise_sd
     rhs[:p] += pa.L_D @ pa.g
     g = tri_solve(L_D, rhs)
@@ -222,7 +302,23 @@ def extend_posterior(
     return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
 
 
-def _chol_D(D: torch.Tensor, jitter: Jitter) -> tuple[torch.Tensor, float]:
+class _Congruence(torch.autograd.Function):
+    r""":math:`Q = L^T M L` for a constant symmetric M, with the one-product backward
+    :math:`\bar L = (ML)(\bar Q + \bar Q^T)` (autograd through two products would take three)."""
+
+    @staticmethod
+    def forward(ctx: Any, L: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        ML = M @ L
+        ctx.save_for_backward(ML)
+        return L.mT @ ML
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (ML,) = ctx.saved_tensors
+        return ML @ (grad + grad.mT), None
+
+
+def _chol_precision(D: torch.Tensor, jitter: Jitter) -> tuple[torch.Tensor, float]:
     """Cholesky of D (>= I): no base jitter; escalation relative to its largest diagonal entry."""
     scale = float(D.detach().diagonal().max())
     return robust_cholesky(D, scale, 0.0, jitter.maximum, "D (posterior precision, whitened)")

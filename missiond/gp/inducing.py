@@ -124,20 +124,23 @@ def extend_inducing(
     computed, the first |Z_a| pivots are free: the residual variance of each batch point is
     :math:`k(x,x) - |L_a^{-1} k_a(x)|^2` and pivoting continues greedily over the batch. Keeping Z_a
     whole means q(u_a) is carried over without a projection loss and the fixed-hyperparameter update
-    can extend the old factors instead of refactorising. If Z_a no longer fits (``target`` < |Z_a|, or
-    a pivot of ``chol_old`` is below the floor), it falls back to a plain greedy pivoted Cholesky over
-    the union, unless ``force_prefix`` (then Z_a is kept whatever its pivots; SVGP, whose q(v) lives on
-    Z_a, uses this). Indices refer to the stacked array ``[z_old; batch]``.
+    can extend the old factors instead of refactorising. If Z_a no longer fits (``target`` < |Z_a|, a
+    pivot of ``chol_old`` below the floor, or the cap reached while the batch holds unexplained points,
+    i.e. new territory at ``max_inducing``), it falls back to a plain greedy pivoted Cholesky over the
+    union, which drops the least informative old points. With ``force_prefix`` Z_a is always kept
+    (SVGP, whose q(v) lives on Z_a, uses this). Indices refer to the stacked array ``[z_old; batch]``.
     """
     p = z_old.shape[0]
     diag = np.diag(chol_old)
     weak = float(np.min(diag * diag)) < floor * variance and not force_prefix
-    if target < p or weak:
-        union = np.concatenate([z_old, batch], axis=0)
+    union = np.concatenate([z_old, batch], axis=0)
+    if (target < p and not force_prefix) or weak:
         return pivoted_cholesky(union, kern, variance, target, tolerance, floor)
     V = scipy.linalg.solve_triangular(chol_old, kern(z_old, batch), lower=True, check_finite=False)
     resid = variance - np.einsum("ij,ij->j", V, V)
     stop = None if tolerance is None else tolerance * variance
+    if target <= p and not force_prefix and float(resid.max()) > max(stop or 0.0, floor * variance):
+        return pivoted_cholesky(union, kern, variance, target, tolerance, floor)
     chosen, reason, left = _greedy(
         batch, kern, resid, V, min(target - p, batch.shape[0]), stop, floor * variance
     )

@@ -35,8 +35,11 @@ def robust_cholesky(
         raise FactorisationError(f"{what} contains NaN or inf; cannot factorise")
     jitter = base_jitter * scale
     while True:
-        shifted = a.clone()
-        shifted.diagonal().add_(jitter)  # no n x n identity: ExactGP factorises 10^4 x 10^4
+        if jitter > 0.0:
+            shifted = a.clone()
+            shifted.diagonal().add_(jitter)  # no n x n identity: ExactGP factorises 10^4 x 10^4
+        else:
+            shifted = a
         L, info = torch.linalg.cholesky_ex(shifted)
         del shifted
         if int(info) == 0 and bool(torch.isfinite(L.detach()).all()):

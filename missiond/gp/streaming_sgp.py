@@ -12,7 +12,15 @@ import torch
 from missiond.gp import state as state_io
 from missiond.gp._base import inducing_target, initial_hyperparameters, numpy_kernel, prior_prediction
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
-from missiond.gp.bound import BoundResult, OldSummary, Posterior, extend_posterior, online_bound, predict
+from missiond.gp.bound import (
+    BoundResult,
+    OldSummary,
+    Posterior,
+    extend_posterior,
+    online_bound,
+    predict,
+    prefix_bound_value,
+)
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
 from missiond.gp.learning import maximise
@@ -120,7 +128,9 @@ class StreamingSGP:
 
             def objective() -> torch.Tensor:
                 ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-                return online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), sel.kept_prefix).value
+                if old is not None and sel.kept_prefix:  # same value, cheaper hand-written gradient
+                    return prefix_bound_value(X, Y, z_b, ls, os, sd, old, o.jitter_policy())
+                return online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy()).value
 
             steps = maximise(
                 objective, [raw.raw], o.steps_per_update, o.learning_rate, o.optimizer, X.shape[0]

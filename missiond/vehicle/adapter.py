@@ -86,6 +86,7 @@ class PathFollower:
         self._recovering = False
         self._link_was_lost = False
         self._background: set[asyncio.Task[None]] = set()
+        self._done_hold: asyncio.Task[None] | None = None
         self.setpoints_sent = 0
 
     async def __aenter__(self) -> Self:
@@ -153,8 +154,8 @@ class PathFollower:
         fix = self.link.last_fix
         self.guidance.set_path(waypoints, position=fix.xy if fix is not None else None)
         self._path_version += 1
-        if self._state == "done":
-            self._set_state("following")
+        if self._state == "done":  # a new path after the end: take GUIDED back (the end commanded HOLD)
+            self._spawn(self._restart(), "follower restart")
         logger.info("path %d: %d waypoints", self._path_version, len(waypoints))
 
     async def pause(self) -> None:
@@ -196,8 +197,13 @@ class PathFollower:
 
     async def _take_control(self) -> None:
         status = self.link.status
-        if status is not None and not status.armed and self.link.options.allow_arm:
-            await self.link.arm()
+        if status is not None and not status.armed:
+            if self.link.options.allow_arm:
+                await self.link.arm()
+            else:
+                logger.warning(
+                    "the vehicle is disarmed and allow_arm is off: it moves once an operator arms it"
+                )
         await self.link.set_mode(GUIDED)
 
     def _set_state(self, state: FollowerState) -> None:
@@ -244,7 +250,7 @@ class PathFollower:
         if command.done:
             self.link.send_speed_heading(0.0, command.heading_deg)
             self._set_state("done")
-            self._spawn(self._hold_when_done(), "follower done")
+            self._done_hold = self._spawn(self._hold_when_done(), "follower done")
         else:
             self._send(command)
         self._progress.publish(self.progress)
@@ -262,10 +268,11 @@ class PathFollower:
             self._travelled_m += math.dist(self._last_xy, fix.xy)
         self._last_xy = fix.xy
 
-    def _spawn(self, coroutine: Coroutine[None, None, None], name: str) -> None:
+    def _spawn(self, coroutine: Coroutine[None, None, None], name: str) -> asyncio.Task[None]:
         task = asyncio.get_running_loop().create_task(coroutine, name=name)
         self._background.add(task)
         task.add_done_callback(self._background.discard)
+        return task
 
     async def _recover(self) -> None:
         """After a link loss: take GUIDED back if the vehicle returned in another mode."""
@@ -279,6 +286,16 @@ class PathFollower:
             self._set_state("overridden")
         finally:
             self._recovering = False
+
+    async def _restart(self) -> None:
+        if self._done_hold is not None:
+            await asyncio.gather(self._done_hold, return_exceptions=True)
+        try:
+            await self._take_control()
+        except VehicleError as error:
+            logger.warning("new path after the end, but could not take control: %s", error)
+            return
+        self._set_state("following")
 
     async def _hold_when_done(self) -> None:
         logger.info("path complete: HOLD")

@@ -78,16 +78,19 @@ class _Segment:
     length_m: float
     alpha_rad: float
     offset_m: float  # path length before this segment
+    end_index: int  # index of the segment's end in the waypoints given to set_path
 
 
-def _segments(waypoints: Sequence[Point]) -> list[_Segment]:
+def _segments(waypoints: Sequence[Point], first_end_index: int = 1) -> list[_Segment]:
+    """The path's segments, skipping zero-length ones; each remembers the index of its end waypoint."""
     segments: list[_Segment] = []
     offset = 0.0
-    for a, b in itertools.pairwise(waypoints):
+    for i, (a, b) in enumerate(itertools.pairwise(waypoints)):
         length = math.hypot(b[0] - a[0], b[1] - a[1])
         if length < 1e-9:
             continue
-        segments.append(_Segment(a, b, length, math.atan2(b[0] - a[0], b[1] - a[1]), offset))
+        alpha = math.atan2(b[0] - a[0], b[1] - a[1])
+        segments.append(_Segment(a, b, length, alpha, offset, first_end_index + i))
         offset += length
     return segments
 
@@ -192,7 +195,7 @@ class LosGuidance:
     def _start(self, position: Point) -> None:
         self._pending_start = False
         if len(self._waypoints) == 1:
-            self._segments = _segments([position, self._waypoints[0]])
+            self._segments = _segments([position, self._waypoints[0]], first_end_index=0)
         distances = [_distance_to_segment(seg, position) for seg in self._segments]
         if distances:
             nearest = min(distances)
@@ -256,26 +259,12 @@ class LosGuidance:
             cross_track_m=e,
             along_track_m=s,
             lookahead_m=delta,
-            waypoint_index=self._waypoint_index(),
+            waypoint_index=seg.end_index,
             progress_m=progress,
             remaining_m=max(0.0, self.length_m - progress),
             target_xy=target,
             done=False,
         )
-
-    def _waypoint_index(self) -> int:
-        if len(self._waypoints) == 1:
-            return 0
-        # Map the active segment back to its end waypoint (zero-length segments were dropped).
-        end = self._segments[self._index].end
-        offset = self._segments[self._index].offset_m + self._segments[self._index].length_m
-        travelled = 0.0
-        for i in range(1, len(self._waypoints)):
-            a, b = self._waypoints[i - 1], self._waypoints[i]
-            travelled += math.hypot(b[0] - a[0], b[1] - a[1])
-            if self._waypoints[i] == end and abs(travelled - offset) < 1e-6:
-                return i
-        return len(self._waypoints) - 1
 
     def _finished(self, p: Point, heading_deg: float | None) -> GuidanceCommand:
         self._done = True

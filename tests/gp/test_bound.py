@@ -138,6 +138,15 @@ def test_prefix_bound_equals_general_bound() -> None:
             general, prefix = online_bound(*args, prefix=False), online_bound(*args, prefix=True)
             assert float(prefix.value) == pytest.approx(float(general.value), rel=1e-9)
             assert torch.allclose(prefix.post.g, general.post.g, rtol=1e-7, atol=1e-8)
+    grads = []
+    for use_prefix in (False, True):
+        raw = RawHyperparameters(Hyperparameters((26.0, 17.0), 1.3, 0.08, 0.0), HyperparameterBounds())
+        ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+        F = online_bound(torch.tensor(x2), torch.tensor(y2), z_b, ls, os, sd, old, jit, prefix=use_prefix)
+        F.value.backward()  # type: ignore[no-untyped-call]
+        assert raw.raw.grad is not None
+        grads.append(raw.raw.grad)
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-6, atol=1e-8)
 
 
 def test_online_bound_gradients_finite_and_nonzero() -> None:
@@ -224,3 +233,31 @@ def test_exact_gp_gradient_step_improves_marginal_likelihood() -> None:
         torch.tensor(x - x.mean(0)), torch.tensor(y - h0.mean), *tensors(h0), 1e-8, 1e-2
     )[0]
     assert rep.bound > float(lml0)
+
+
+def test_prefix_bound_value_and_gradient_match_autograd() -> None:
+    """The hand-differentiated prefix bound equals online_bound(prefix=True) in value and gradient."""
+    from missiond.gp.bound import prefix_bound_value
+
+    h_old = Hyperparameters((20.0, 20.0), 1.0, 0.1, 0.0)
+    x1, x2 = random_points(200, seed=21), random_points(50, seed=22)
+    y2 = torch.tensor(synthetic_field(x2) + 8.0)
+    z_a = torch.tensor(random_points(25, seed=23))
+    with torch.no_grad():
+        first = online_bound(torch.tensor(x1), torch.tensor(synthetic_field(x1) + 8.0), z_a,
+                             *tensors(h_old), None, Jitter())  # fmt: skip
+    old = OldSummary.of(first.post)
+    for z_b in (z_a, torch.cat([z_a, torch.tensor(random_points(6, seed=24))])):
+        out = []
+        for fn in ("autograd", "analytic"):
+            raw = RawHyperparameters(Hyperparameters((24.0, 17.0), 1.3, 0.08, 0.0), HyperparameterBounds())
+            ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+            if fn == "autograd":
+                F = online_bound(torch.tensor(x2), y2, z_b, ls, os, sd, old, Jitter(), prefix=True).value
+            else:
+                F = prefix_bound_value(torch.tensor(x2), y2, z_b, ls, os, sd, old, Jitter())
+            F.backward()  # type: ignore[no-untyped-call]
+            assert raw.raw.grad is not None
+            out.append(torch.cat([F.detach()[None], raw.raw.grad]))
+        # tolerance report: measured agreement ~1e-9 relative
+        torch.testing.assert_close(out[1], out[0], rtol=1e-6, atol=1e-7)

@@ -93,3 +93,18 @@ def test_given_mean_is_kept_and_first_batch_mean_otherwise() -> None:
     auto.update(x2, synthetic_field(x2) + 5.0)
     assert auto.hyperparameters is not None
     assert auto.hyperparameters.mean == float(np.mean(y))
+
+
+def test_capped_model_still_covers_new_territory() -> None:
+    """At max_inducing, a batch in new territory re-pivots the union so that it gets inducing inputs."""
+    gp = StreamingSGP(seed=0, steps_per_update=0, max_inducing=30)
+    for k in range(3):
+        x = random_points(100, seed=30 + k)
+        gp.update(x, synthetic_field(x))
+    far = random_points(100, seed=40) + 300.0
+    rep = gp.update(far, synthetic_field(far - 300.0))
+    z = gp.inducing_points
+    assert rep.m_inducing == 30
+    assert (z.min(axis=1) > 250.0).sum() >= 5
+    mean, _ = gp.predict(far[:10])
+    np.testing.assert_allclose(mean, synthetic_field(far[:10] - 300.0), atol=0.15)

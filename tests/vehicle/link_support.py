@@ -1,6 +1,6 @@
 """Helpers for the adapter and GCS tests: free loopback ports, the SITL as a real process, waiting.
 
-The SITL runs through its public entry point `run_sitl` in a child Python process, sending MAVLink 2 to
+The SITL runs as `missiond sitl` in a child process (the command a user runs), sending MAVLink 2 to
 `udpout:127.0.0.1:PORT` on a scaled clock; the test's link uses a `ScaledClock` of the same factor, so
 timeouts written in mission seconds mean the same on both sides.
 """
@@ -25,27 +25,6 @@ import pytest
 SCALE = 10.0
 """Sim seconds per wall second in these tests."""
 
-_LAUNCH = """
-import asyncio, json, logging, signal, sys
-from missiond.clock import ScaledClock
-from missiond.field import SyntheticField
-from missiond.vehicle.sitl import SitlOptions, VesselOptions, run_sitl
-
-url, scale = sys.argv[1], float(sys.argv[2])
-sitl_kw, vessel_kw = json.loads(sys.argv[3]), json.loads(sys.argv[4])
-vessel_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in vessel_kw.items()}
-logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-
-async def main():
-    stop = asyncio.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        asyncio.get_running_loop().add_signal_handler(sig, stop.set)
-    sitl, vessel = SitlOptions(**sitl_kw), VesselOptions(**vessel_kw)
-    await run_sitl(sitl, vessel, SyntheticField(), ScaledClock(scale), url, stop)
-
-asyncio.run(main())
-"""
-
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing is bound to right now."""
@@ -56,7 +35,7 @@ def free_udp_port() -> int:
 
 
 class SitlProcess:
-    """`run_sitl` in a child process; `stop()` terminates it (then kills it if it lingers)."""
+    """`missiond sitl` in a child process; `stop()` terminates it (then kills it if it lingers)."""
 
     def __init__(self, port: int, log_path: Path, scale: float = SCALE, **vessel: Any) -> None:
         self.port = port
@@ -67,7 +46,11 @@ class SitlProcess:
 
     def start(self) -> SitlProcess:
         url = f"udpout:127.0.0.1:{self.port}"
-        args = [sys.executable, "-c", _LAUNCH, url, str(self.scale), json.dumps({}), json.dumps(self.vessel)]
+        clock = f"scaled:{self.scale:g}"
+        args = [sys.executable, "-m", "missiond", "sitl", "--mavlink", url, "--clock", clock]
+        for key, value in self.vessel.items():
+            literal = json.dumps(list(value) if isinstance(value, tuple) else value)
+            args += ["--set", f"vessel.{key}={literal}"]
         with self.log_path.open("ab") as log:
             self.process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT)
         return self

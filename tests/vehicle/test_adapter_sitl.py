@@ -134,7 +134,7 @@ async def test_replanning_on_the_fly_keeps_moving(start_sitl: Callable[..., Sitl
 
 
 async def test_position_mode_follows_to_the_end(start_sitl: Callable[..., SitlProcess]) -> None:
-    """With carrot position targets instead of velocity + yaw, the boat follows an L to its end too."""
+    """With carrot position targets the boat follows an L to its end, and a later path takes it on."""
     port = free_udp_port()
     start_sitl(port)
     clock = ScaledClock(SCALE)
@@ -152,5 +152,10 @@ async def test_position_mode_follows_to_the_end(start_sitl: Callable[..., SitlPr
                 worst = max(worst, abs(report.cross_track_m))
         assert await follower.wait_done(5.0)
         assert worst < 1.0
+        follower.set_path([(x0 + 20.0, y0 + 20.0), (x0 + 20.0, y0 + 40.0)])  # a replan after the end
+        assert await follower.wait_state("following", 20.0)
+        assert link.status is not None
+        assert link.status.mode == "GUIDED"
+        assert await follower.wait_done(60.0)
         assert link.last_fix is not None
-        assert math.dist(link.last_fix.xy, (x0 + 20.0, y0 + 20.0)) < GuidanceOptions().switch_radius_m + 1.0
+        assert math.dist(link.last_fix.xy, (x0 + 20.0, y0 + 40.0)) < GuidanceOptions().switch_radius_m + 1.0

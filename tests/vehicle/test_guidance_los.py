@@ -169,3 +169,11 @@ def test_progress_is_monotone_and_the_path_completes(
             p[1] + command.speed_mps * dt * math.cos(heading),
         )
     assert guidance.done
+
+
+def test_repeated_waypoints_keep_their_indices() -> None:
+    """A zero-length segment is skipped, and waypoint_index still names the caller's waypoint."""
+    guidance = LosGuidance(NO_DRIFT)
+    guidance.set_path([(0.0, 0.0), (0.0, 0.0), (0.0, 10.0), (10.0, 10.0)], position=(0.0, 1.0))
+    assert guidance.step((0.0, 1.0)).waypoint_index == 2
+    assert guidance.step((1.0, 9.5)).waypoint_index == 3

@@ -69,4 +69,3 @@ def update_readme(path: Path) -> None:
     head, rest = text.split(START, 1)
     _, tail = rest.split(END, 1)
     path.write_text(head + START + reference_markdown() + END + tail)
-

@@ -28,7 +28,10 @@ class MissionSection:
     vehicle: Literal["sitl", "mavlink"] = "sitl"
     duration_s: float = ranged(300.0, 0.0, 7 * 86400.0, open_low=True)
     budget_m: float = ranged(2000.0, 0.0, 1.0e6, open_low=True)
-    initial_survey_s: float = ranged(20.0, 0.0, 3600.0)
+    initial_survey_s: float = ranged(40.0, 0.0, 3600.0)
+    sensor_name: str = "depth"
+    """The reading that is mapped: `depth` (DISTANCE_SENSOR) or a NAMED_VALUE_FLOAT name; the SITL's own
+    sensor when `vehicle = "sitl"`."""
     state_dir: str = "runs/missiond"
 
     def __post_init__(self) -> None:

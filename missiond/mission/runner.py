@@ -198,8 +198,18 @@ class MissionRunner:
 
     # -- data ---------------------------------------------------------------------------------------
 
+    def _sensor_name(self) -> str:
+        if self.config.mission.vehicle == "sitl":
+            sitl = self.config.sitl
+            return "depth" if sitl.sensor_kind == "depth" else sitl.sensor_name
+        return self.config.mission.sensor_name
+
     async def _ingest(self, link: MavlinkLink) -> None:
+        sensor = self._sensor_name()
         async for reading in link.sensor_readings():
+            if reading.name != sensor:
+                self.samples.ignore(f"other sensor {reading.name!r}")
+                continue
             reason = self.samples.add(reading.name, reading.value, reading.x_m, reading.y_m)
             if reason is not None:
                 logger.debug("sample rejected (%s): %s", reason, reading)
@@ -330,7 +340,7 @@ class MissionRunner:
         progress = follower.progress
         self.status.mission_time_s = self.clock.now_s() - begin_s
         self.status.samples_received = self.samples.received
-        self.status.count_rejections(self.samples.rejected)
+        self.status.count_rejections(self.samples.rejected, self.samples.ignored)
         self.status.travelled_m = progress.travelled_m
         self.status.follower = progress.state
         self.status.link_up = link.connected
@@ -365,7 +375,7 @@ class MissionRunner:
             logger.warning("final GP update cancelled after %.0f s", SHUTDOWN_TIMEOUT_S)
         self._save()
         self.status.samples_received = self.samples.received
-        self.status.count_rejections(self.samples.rejected)
+        self.status.count_rejections(self.samples.rejected, self.samples.ignored)
         self.status.phase = "done"
         gcs.mission_event("done", f"{self.status.samples_used} samples")
         bus.put_json(self.keys.status, self.status.to_dict())

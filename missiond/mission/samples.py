@@ -28,6 +28,7 @@ class SampleBuffer:
     received: int = 0
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
+    ignored: Counter[str] = field(default_factory=Counter)
     _xy: list[tuple[float, float]] = field(default_factory=list)
     _values: list[float] = field(default_factory=list)
 
@@ -44,6 +45,10 @@ class SampleBuffer:
         self._values.append(quantity)
         self.accepted += 1
         return None
+
+    def ignore(self, what: str) -> None:
+        """Count a reading that is not the mapped quantity (another sensor on the same link)."""
+        self.ignored[what] += 1
 
     def _check(self, value: float, x_m: float, y_m: float) -> str | None:
         if not math.isfinite(value):

@@ -20,6 +20,7 @@ class MissionStatus:
     samples_received: int = 0
     samples_used: int = 0
     samples_rejected: dict[str, int] = field(default_factory=dict)
+    readings_ignored: dict[str, int] = field(default_factory=dict)
     gp_updates: int = 0
     gp_updates_failed: int = 0
     gp_last_update_s: float = math.nan
@@ -38,8 +39,9 @@ class MissionStatus:
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
 
-    def count_rejections(self, rejected: Counter[str]) -> None:
+    def count_rejections(self, rejected: Counter[str], ignored: Counter[str]) -> None:
         self.samples_rejected = dict(rejected)
+        self.readings_ignored = dict(ignored)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -58,7 +58,7 @@ async def test_sensor_readings_match_the_field_within_noise(serve_sitl: ServeSit
 @pytest.mark.network
 async def test_sensor_rate_is_five_hertz(serve_sitl: ServeSitl) -> None:
     """DISTANCE_SENSOR arrives every 200 ms of sim time."""
-    async with serve_sitl() as run:
+    async with serve_sitl(SitlOptions(sensor_kind="depth")) as run:
         first = await run.gcs.wait_for("DISTANCE_SENSOR")
         second = await run.gcs.wait_for("DISTANCE_SENSOR")
         third = await run.gcs.wait_for("DISTANCE_SENSOR")
@@ -99,7 +99,7 @@ async def test_sensor_reads_swan_bathymetry_in_lockstep(
 ) -> None:
     """In lockstep on the Melville Water raster, each DISTANCE_SENSOR depth is -z at the boat, to 1 cm."""
     field = load_raster(shared_data / "swan-sc2010" / "melville-1km-2m.npz")
-    sitl = SitlOptions(start_x_m=400.0, start_y_m=400.0, sensor_noise_sd=0.0)
+    sitl = SitlOptions(start_x_m=400.0, start_y_m=400.0, sensor_noise_sd=0.0, sensor_kind="depth")
     sim = SitlSimulator(sitl, VesselOptions(), field)
     async with SitlServer(sim, f"udpout:127.0.0.1:{ground_station.port}") as server:
         server.advance(0.0)

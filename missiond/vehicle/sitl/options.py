@@ -104,7 +104,7 @@ class SitlOptions:
     sensor_rate_hz: float = _ranged(5.0, 0.0, 50.0)
     sensor_noise_sd: float = _ranged(0.05, 0.0, 1.0e6)
     """Standard deviation of the sensor's noise, in the field's units (metres of depth)."""
-    sensor_kind: SensorKind = "depth"
+    sensor_kind: SensorKind = "named_value"
     """`depth`: DISTANCE_SENSOR with depth = -field in cm; `named_value`: NAMED_VALUE_FLOAT of the field.
 
     Where the field is NaN (land, or off the map) nothing is sent, as a sounder with no echo; a depth

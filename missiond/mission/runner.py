@@ -373,10 +373,10 @@ class MissionRunner:
             await asyncio.wait_for(self._update_map(gcs, bus), SHUTDOWN_TIMEOUT_S)
         except TimeoutError:
             logger.warning("final GP update cancelled after %.0f s", SHUTDOWN_TIMEOUT_S)
-        self._save()
         self.status.samples_received = self.samples.received
         self.status.count_rejections(self.samples.rejected, self.samples.ignored)
         self.status.phase = "done"
+        self._save()
         gcs.mission_event("done", f"{self.status.samples_used} samples")
         bus.put_json(self.keys.status, self.status.to_dict())
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import asyncio
 import re
 import time
-from dataclasses import dataclass
 from collections.abc import Awaitable
+from dataclasses import dataclass
 from typing import Literal, Protocol
 
 ClockKind = Literal["realtime", "scaled", "lockstep"]

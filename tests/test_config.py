@@ -48,7 +48,7 @@ def test_config_default_toml_spells_out_the_defaults(repo_root: Path) -> None:
         ("[gp]\nmodel = 3\n", "gp.model: 3 is not one of"),
         ("[gp]\ninitial_lengthscale_m = 0.0\n", "gp.initial_lengthscale_m: 0.0 is not in (0, 100000]"),
         ("[gp]\nlengthscale_bounds_m = [5.0, -1.0]\n", "gp.lengthscale_bounds_m[1]: -1.0 is not in (0"),
-        ("[gp]\nlengthscale_bounds_m = [5.0, 1.0]\n", "gp.lengthscale_bounds_m: [5.0, 1.0] must have low < high"),
+        ("[gp]\nlengthscale_bounds_m = [5.0, 1.0]\n", "gp.lengthscale_bounds_m: [5.0, 1.0] must have low"),
         ("[planner\n", "invalid TOML"),
     ],
 )

@@ -197,7 +197,9 @@ def serve_sitl() -> ServeSitl:
         clock_mode: str = "scaled:20",
     ) -> AsyncIterator[SitlRun]:
         gcs = GroundStation()
-        sim = SitlSimulator(sitl or SitlOptions(), vessel or VesselOptions(), field or SyntheticField())
+        # The tests' boat starts at the origin (0, 0) unless they say otherwise.
+        sitl = sitl or SitlOptions(start_x_m=0.0, start_y_m=0.0)
+        sim = SitlSimulator(sitl, vessel or VesselOptions(), field or SyntheticField())
         clock = make_clock(ClockSpec.parse(clock_mode))
         stop = asyncio.Event()
         try:

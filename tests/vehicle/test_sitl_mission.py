@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from missiond.vehicle.sitl import RoverMode, SitlOptions
+from missiond.vehicle.sitl import RoverMode
 from tests.vehicle.conftest import GroundStation, ServeSitl, SitlRun
 
 pytestmark = pytest.mark.network
@@ -54,7 +54,7 @@ def square(run: SitlRun) -> list[Any]:
 
 async def test_mission_upload_then_download_round_trips(serve_sitl: ServeSitl) -> None:
     """Items 1..n come back as uploaded; item 0 comes back as the home position, as on ArduPilot."""
-    async with serve_sitl(SitlOptions(start_x_m=0.0, start_y_m=0.0)) as run:
+    async with serve_sitl() as run:
         items = square(run)
         assert await upload(run.gcs, items) == mav.MAV_MISSION_ACCEPTED
         back = await download(run.gcs)

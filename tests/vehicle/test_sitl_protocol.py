@@ -45,7 +45,7 @@ async def test_heartbeat_says_ardupilot_boat_in_hold(serve_sitl: ServeSitl) -> N
 
 async def test_telemetry_streams_position_attitude_and_status(serve_sitl: ServeSitl) -> None:
     """GLOBAL_POSITION_INT, GPS_RAW_INT, ATTITUDE, SYS_STATUS and VFR_HUD all arrive at the origin."""
-    async with serve_sitl(SitlOptions(start_x_m=0.0, start_y_m=0.0)) as run:
+    async with serve_sitl() as run:
         for kind in ("GPS_RAW_INT", "ATTITUDE", "SYS_STATUS", "VFR_HUD", "LOCAL_POSITION_NED"):
             await run.gcs.wait_for(kind)
         pos = await run.gcs.wait_for("GLOBAL_POSITION_INT")

@@ -25,6 +25,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check missiond tests benchmarks
 	$(BIN)/mypy
 	$(BIN)/hadolint docker/Dockerfile
+	$(BIN)/check-jsonschema --builtin-schema vendor.compose-spec docker/compose.yaml
 
 unit: $(STAMP)
 	$(BIN)/pytest

@@ -65,7 +65,7 @@ class Config:
     checkpoints: tuple[int, ...]
 
 
-FULL = Config(10000, 1500, 10, 2, CHECKPOINTS)
+FULL = Config(10000, 1500, 10, 3, CHECKPOINTS)
 QUICK = Config(1000, 300, 2, 1, (250, 500, 1000))
 
 
@@ -232,12 +232,24 @@ def run_micro(cfg: Config) -> Result:
             value = online_bound(X, Y, old.post.z, ls, os, sd, old, jit, True).value
         value.backward()  # type: ignore[no-untyped-call]
 
-    res.extra["bound_grad_s"] = median_time(lambda: bound_grad(True), 3)
-    res.extra["bound_autograd_s"] = median_time(lambda: bound_grad(False), 3)
+    gpytorch_step = gpytorch_iteration(x - gp._origin, y, z - gp._origin, h)
+    # interleaved, so that both see the same load from whatever else runs on the machine
+    times: dict[str, list[float]] = {"bound": [], "autograd": [], "gpytorch": []}
+    steps: dict[str, Callable[[], object]] = {
+        "bound": lambda: bound_grad(True),
+        "autograd": lambda: bound_grad(False),
+        "gpytorch": gpytorch_step,
+    }
+    for rnd in range(cfg.gpytorch_iters + 1):
+        for key, fn in steps.items():
+            t = time.perf_counter()
+            fn()
+            if rnd:  # round 0 is the warm-up
+                times[key].append(time.perf_counter() - t)
+    res.extra["bound_grad_s"] = statistics.median(times["bound"])
+    res.extra["bound_autograd_s"] = statistics.median(times["autograd"])
+    res.extra["gpytorch_iter_s"] = statistics.median(times["gpytorch"])
     res.extra["floor_s"] = median_time(lambda: floor(old, X, h), 5)
-    res.extra["gpytorch_iter_s"] = gpytorch_iteration(
-        x - gp._origin, y, z - gp._origin, h, cfg.gpytorch_iters
-    )
     res.peak_rss_mb = rss_mb()
     return res
 
@@ -256,10 +268,11 @@ def floor(old: OldSummary, X: torch.Tensor, h: Hyperparameters) -> None:
         torch.linalg.solve_triangular(L, B.sum(1, keepdim=True), upper=False)
 
 
-def gpytorch_iteration(x: FloatArray, y: FloatArray, z: FloatArray, h: Hyperparameters, iters: int) -> float:
-    """Median time of one GPyTorch SGPR training iteration (float64) on all n points."""
+def gpytorch_iteration(x: FloatArray, y: FloatArray, z: FloatArray, h: Hyperparameters) -> Callable[[], None]:
+    """One GPyTorch SGPR training iteration (float64, Adam) on all n points, as a closure."""
     import gpytorch
 
+    warnings.filterwarnings("ignore", message="A not p.d., added jitter")  # GPyTorch's own jitter notice
     X, Y = torch.as_tensor(x), torch.as_tensor(y)
 
     class SGPRModel(gpytorch.models.ExactGP):  # type: ignore[misc]
@@ -291,7 +304,7 @@ def gpytorch_iteration(x: FloatArray, y: FloatArray, z: FloatArray, h: Hyperpara
         loss.backward()
         opt.step()
 
-    return median_time(step, iters)
+    return step
 
 
 # -- report --------------------------------------------------------------------------------------

@@ -4,25 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 
 import pytest
 
 from missiond.bus import VehicleKeys, ZenohBus, zenoh_config
 from missiond.config import ZenohSection
+from missiond.ports import free_tcp_port
 
 pytestmark = pytest.mark.network
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
 def _pair() -> tuple[ZenohSection, ZenohSection]:
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     return ZenohSection(listen=[endpoint]), ZenohSection(listen=[], connect=[endpoint])
 
 

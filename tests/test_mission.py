@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import socket
 import sys
 from pathlib import Path
 
@@ -16,26 +15,20 @@ import pytest
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.config import ZenohSection
 from missiond.gp import load_state
+from missiond.ports import free_tcp_port
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
 async def test_mission_runs_maps_and_publishes(tmp_path: Path) -> None:
     """A 300 s mission at 20x: samples become GP updates and replans, zenoh carries status and map."""
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     state_dir = tmp_path / "state"
     overrides = {
         "mission.duration_s": "300.0",
         "mission.state_dir": json.dumps(str(state_dir)),
         "zenoh.listen": json.dumps([endpoint]),
-        "gcs.url": json.dumps(f"udpout:127.0.0.1:{_free_tcp_port()}"),
+        "gcs.url": json.dumps(f"udpout:127.0.0.1:{free_tcp_port()}"),
     }
     args = [sys.executable, "-m", "missiond", "run", "configs/default.toml"]
     for key, value in overrides.items():

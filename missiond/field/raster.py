@@ -119,13 +119,6 @@ class RasterField:
         )
         return np.where(inside, value, np.nan)
 
-    def grid(self, nx: int, ny: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """An nx x ny grid of points over the bounds and the field's values there (for RMSE maps)."""
-        x0, y0, width, height = self.bounds_m
-        gx, gy = np.meshgrid(np.linspace(x0, x0 + width, nx), np.linspace(y0, y0 + height, ny))
-        points = np.column_stack([gx.ravel(), gy.ravel()])
-        return points, self.sample(points)
-
 
 def load_raster(path: str | Path, window_m: Bounds | None = None) -> RasterField:
     """A raster field from an `.npz` or a GeoTIFF, by the file's suffix."""

@@ -57,10 +57,3 @@ class SyntheticField:
             & (points[:, 1] <= y0 + height)
         )
         return np.where(inside, value, np.nan)
-
-    def grid(self, nx: int, ny: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """An nx x ny grid of points over the bounds and the field's values there."""
-        x0, y0, width, height = self.bounds_m
-        gx, gy = np.meshgrid(np.linspace(x0, x0 + width, nx), np.linspace(y0, y0 + height, ny))
-        points = np.column_stack([gx.ravel(), gy.ravel()])
-        return points, self.sample(points)

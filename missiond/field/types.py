@@ -18,3 +18,13 @@ class ScalarField(Protocol):
     def bounds_m(self) -> Bounds: ...
 
     def sample(self, xy: NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+
+def grid_points(
+    bounds_m: Bounds, nx: int, ny: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """An nx x ny grid over `bounds_m`: its x and y axes and the (nx * ny, 2) points, row by row."""
+    x0, y0, width, height = bounds_m
+    gx, gy = np.linspace(x0, x0 + width, nx), np.linspace(y0, y0 + height, ny)
+    points = np.column_stack([a.ravel() for a in np.meshgrid(gx, gy)])
+    return gx, gy, points

@@ -29,13 +29,15 @@ from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import ScaledClock
 from missiond.config import ConfigError, MissionConfig
 from missiond.field import field_from_config
+from missiond.field.types import grid_points
 from missiond.gp import Regressor, load_state
 from missiond.mission.builders import build_planner, build_regressor, build_workspace
 from missiond.mission.samples import SampleBuffer
-from missiond.mission.sitl_process import SitlProcess, free_udp_port
+from missiond.mission.sitl_process import SitlProcess
 from missiond.mission.status import MissionStatus
 from missiond.planning import Path, PlanningError, RandomPlanner, RandomPlannerOptions
 from missiond.planning.entropy import entropy_from_variance
+from missiond.ports import free_udp_port
 from missiond.systemd import notify, watchdog_period_s
 from missiond.vehicle.adapter import PathFollower
 from missiond.vehicle.errors import VehicleError
@@ -253,9 +255,7 @@ class MissionRunner:
 
     def _map_grid(self, belief: Regressor) -> tuple[bytes, float]:
         """The map on a grid over the workspace as `.npz` bytes, and its mean entropy over free water."""
-        x0, y0, width, height = self.workspace.bounds_m
-        gx, gy = np.linspace(x0, x0 + width, MAP_GRID), np.linspace(y0, y0 + height, MAP_GRID)
-        points = np.column_stack([a.ravel() for a in np.meshgrid(gx, gy)])
+        gx, gy, points = grid_points(self.workspace.bounds_m, MAP_GRID, MAP_GRID)
         mean, var = belief.predict(points)
         free = self.workspace.points_free(points)
         entropy = entropy_from_variance(np.maximum(var, 1e-12))
@@ -392,9 +392,7 @@ class MissionRunner:
         """RMSE of the map against the simulated field on a 100 x 100 grid of water cells."""
         if self.belief is None or self.config.mission.vehicle != "sitl":
             return math.nan
-        x0, y0, width, height = self.workspace.bounds_m
-        gx, gy = np.linspace(x0, x0 + width, RMSE_GRID), np.linspace(y0, y0 + height, RMSE_GRID)
-        points = np.column_stack([a.ravel() for a in np.meshgrid(gx, gy)])
+        _, _, points = grid_points(self.workspace.bounds_m, RMSE_GRID, RMSE_GRID)
         truth = self.field.sample(points)
         water = np.isfinite(truth)
         mean, _ = self.belief.predict(points[water])

@@ -7,7 +7,6 @@ import contextlib
 import dataclasses
 import logging
 import signal
-import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -20,14 +19,6 @@ from missiond.config.loader import write_resolved
 logger = logging.getLogger(__name__)
 
 STOP_TIMEOUT_S = 5.0
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that nobody uses right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 class SitlProcess:

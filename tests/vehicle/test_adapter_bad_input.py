@@ -12,10 +12,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.adapter import PathFollower
 from missiond.vehicle.link import MavlinkLink, PositionFix, SensorReading
 from missiond.vehicle.options import GuidanceOptions, LinkOptions
-from tests.vehicle.link_support import SCALE, SitlProcess, eventually, free_udp_port, start_sitl
+from tests.vehicle.link_support import SCALE, SitlProcess, eventually, start_sitl
 
 __all__ = ["start_sitl"]
 

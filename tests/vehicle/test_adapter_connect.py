@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.errors import ConnectTimeoutError, NotConnectedError
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import LinkOptions
-from tests.vehicle.link_support import free_udp_port
 
 pytestmark = pytest.mark.network
 

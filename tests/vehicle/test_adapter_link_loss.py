@@ -8,10 +8,11 @@ from collections.abc import AsyncIterator, Callable
 import pytest
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.adapter import PathFollower
 from missiond.vehicle.link import LinkEvent, MavlinkLink
 from missiond.vehicle.options import GuidanceOptions, LinkOptions
-from tests.vehicle.link_support import SCALE, SitlProcess, eventually, free_udp_port, start_sitl
+from tests.vehicle.link_support import SCALE, SitlProcess, eventually, start_sitl
 
 __all__ = ["start_sitl"]
 

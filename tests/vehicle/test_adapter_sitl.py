@@ -8,11 +8,12 @@ from collections.abc import Callable
 import pytest
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.adapter import FollowerProgress, PathFollower
 from missiond.vehicle.errors import ArmingNotAllowedError, CommandError
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import GuidanceOptions, LinkOptions
-from tests.vehicle.link_support import SCALE, SitlProcess, free_udp_port, start_sitl
+from tests.vehicle.link_support import SCALE, SitlProcess, start_sitl
 
 __all__ = ["start_sitl"]  # the fixture, imported for pytest
 

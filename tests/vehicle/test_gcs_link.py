@@ -13,11 +13,12 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.gcs import GcsCommand, GcsLink
 from missiond.vehicle.geodesy import deg_to_e7
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import GcsOptions, LinkOptions
-from tests.vehicle.link_support import SCALE, GcsClient, SitlProcess, eventually, free_udp_port, start_sitl
+from tests.vehicle.link_support import SCALE, GcsClient, SitlProcess, eventually, start_sitl
 
 __all__ = ["start_sitl"]
 

@@ -9,11 +9,12 @@ from pathlib import Path
 import pytest
 
 from missiond.clock import ScaledClock
+from missiond.ports import free_udp_port
 from missiond.vehicle.adapter import PathFollower
 from missiond.vehicle.gcs import GcsLink
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
-from tests.vehicle.link_support import SCALE, MavProxy, SitlProcess, eventually, free_udp_port, start_sitl
+from tests.vehicle.link_support import SCALE, MavProxy, SitlProcess, eventually, start_sitl
 
 __all__ = ["start_sitl"]
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import shutil
 import signal
-import socket
 import sys
 from pathlib import Path
 
@@ -14,18 +13,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from missiond.clock import ScaledClock
 from missiond.field import SyntheticField
+from missiond.ports import free_udp_port
 from missiond.vehicle.sitl import RoverMode, SitlOptions, SitlServer, SitlSimulator, VesselOptions
 from tests.vehicle.conftest import GroundStation
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 async def read_until(stream: asyncio.StreamReader, text: str, timeout_s: float = 20.0) -> list[str]:

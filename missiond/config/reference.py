@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 from missiond.config.schema import MissionConfig
-from missiond.config.validate import format_number
+from missiond.ranges import describe_range
 
 
 def reference_markdown() -> str:
@@ -51,13 +51,7 @@ def _default(item: dataclasses.Field[Any]) -> str:
 
 
 def _allowed(item: dataclasses.Field[Any]) -> str:
-    low, high = item.metadata.get("min"), item.metadata.get("max")
-    if low is None and high is None:
-        return ""
-    left = "(" if item.metadata.get("min_exclusive") else "["
-    lo = "-inf" if low is None else format_number(low)
-    hi = "inf" if high is None else format_number(high)
-    return f"{left}{lo}, {hi}]"
+    return describe_range(item.metadata)
 
 
 START, END = "<!-- config-reference:start -->\n", "<!-- config-reference:end -->"

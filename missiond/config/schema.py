@@ -13,7 +13,7 @@ from typing import Literal
 
 from missiond.clock import ClockSpec
 from missiond.config.errors import InvalidFieldError
-from missiond.config.validate import ranged
+from missiond.ranges import ranged
 from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
 from missiond.vehicle.sitl.options import SitlOptions, VesselOptions
 

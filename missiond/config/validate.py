@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
 from missiond.config.errors import ConfigError, InvalidFieldError
+from missiond.ranges import range_problem
 
 T = TypeVar("T")
 
@@ -122,35 +123,9 @@ def _convert_scalar(hint: Any, value: Any, key: str) -> Any:
 
 
 def _check_range(field: dataclasses.Field[Any], value: Any, key: str) -> None:
-    low, high = field.metadata.get("min"), field.metadata.get("max")
-    if low is None and high is None:
-        return
-    for index, item in enumerate(value if isinstance(value, tuple | list) else [value]):
-        if item is None:
-            continue
-        item_key = f"{key}[{index}]" if isinstance(value, tuple | list) else key
-        open_low = field.metadata.get("min_exclusive", False)
-        too_low = low is not None and (item <= low if open_low else item < low)
-        too_high = high is not None and item > high
-        if too_low or too_high:
-            left = "(" if open_low else "["
-            lo = "-inf" if low is None else format_number(low)
-            hi = "inf" if high is None else format_number(high)
-            raise ConfigError(item_key, f"{item!r} is not in {left}{lo}, {hi}]")
-
-
-def ranged(
-    default: Any, low: float | None = None, high: float | None = None, *, open_low: bool = False
-) -> Any:
-    """A dataclass field with a default and an allowed range the loader enforces."""
-    metadata = {"min": low, "max": high, "min_exclusive": open_low}
-    if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda: list(default), metadata=metadata)
-    return dataclasses.field(default=default, metadata=metadata)
-
-
-def format_number(value: float) -> str:
-    """`1`, `0.5`, `1e-06`, and whole numbers in full (`4294967295`, not `4.29497e+09`)."""
-    if float(value).is_integer() and abs(value) < 1e15:
-        return str(int(value))
-    return f"{value:g}"
+    items = value if isinstance(value, tuple | list) else [value]
+    for index, item in enumerate(items):
+        problem = range_problem(field.metadata, item)
+        if problem is not None:
+            item_key = f"{key}[{index}]" if isinstance(value, tuple | list) else key
+            raise ConfigError(item_key, problem)

@@ -118,7 +118,7 @@ def test_options_refuse_out_of_range_values() -> None:
         VesselOptions(cruise_speed_mps=3.0)
     with pytest.raises(ValueError, match="system_id"):
         SitlOptions(system_id=0)
-    with pytest.raises(ValueError, match="not finite"):
+    with pytest.raises(ValueError, match="not a finite number"):
         SitlOptions(start_x_m=math.nan)
 
 

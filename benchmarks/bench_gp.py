@@ -249,22 +249,27 @@ def run_micro(cfg: Config) -> Result:
     res.extra["bound_grad_s"] = statistics.median(times["bound"])
     res.extra["bound_autograd_s"] = statistics.median(times["autograd"])
     res.extra["gpytorch_iter_s"] = statistics.median(times["gpytorch"])
-    res.extra["floor_s"] = median_time(lambda: floor(old, X, h), 5)
+    D_floor, K_bf = floor_inputs(old, X, h)
+    res.extra["floor_s"] = median_time(lambda: floor(old, D_floor, K_bf), 5)
     res.peak_rss_mb = rss_mb()
     return res
 
 
-def floor(old: OldSummary, X: torch.Tensor, h: Hyperparameters) -> None:
-    """The bare work of a posterior update at m: one m x m Cholesky plus its triangular solves."""
+def floor_inputs(old: OldSummary, X: torch.Tensor, h: Hyperparameters) -> tuple[torch.Tensor, torch.Tensor]:
+    """An SPD m x m matrix of the update's size and the batch cross-covariance K_bf (not timed)."""
     from missiond.gp.kernel import rbf
 
+    ls = torch.tensor(h.lengthscale_m, dtype=torch.float64)
+    os = torch.tensor(h.outputscale, dtype=torch.float64)
     with torch.no_grad():
-        ls, os = (
-            torch.tensor(h.lengthscale_m, dtype=torch.float64),
-            torch.tensor(h.outputscale, dtype=torch.float64),
-        )
-        B = torch.linalg.solve_triangular(old.post.L_K, rbf(old.post.z, X, ls, os), upper=False)
-        L = torch.linalg.cholesky(old.post.L_D @ old.post.L_D.mT + B @ B.mT)
+        return old.post.L_D @ old.post.L_D.mT, rbf(old.post.z, X, ls, os)
+
+
+def floor(old: OldSummary, D: torch.Tensor, K_bf: torch.Tensor) -> None:
+    """The bare work of a posterior update at m: one m x m Cholesky plus the triangular solves."""
+    with torch.no_grad():
+        B = torch.linalg.solve_triangular(old.post.L_K, K_bf, upper=False)  # m x N
+        L = torch.linalg.cholesky(D)
         torch.linalg.solve_triangular(L, B.sum(1, keepdim=True), upper=False)
 
 

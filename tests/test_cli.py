@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from missiond import __version__
+from missiond.ports import free_udp_port
 
 
 def _missiond(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -71,3 +74,22 @@ def test_cli_unbuilt_subcommands_say_so(command: str) -> None:
     result = _missiond(command)
     assert result.returncode == 2
     assert "not built yet" in result.stderr
+
+
+def test_cli_json_logs_are_one_object_a_line() -> None:
+    """`--log-format json` writes each log record as one JSON object per line (for journald)."""
+    port = free_udp_port()
+    args = [sys.executable, "-m", "missiond", "sitl", "--mavlink", f"udpout:127.0.0.1:{port}"]
+    process = subprocess.Popen(
+        [*args, "--clock", "scaled:5", "--log-format", "json"], stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert process.stderr is not None
+        record = json.loads(process.stderr.readline())
+    finally:
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=30)
+    assert process.returncode == 0
+    assert record["level"] == "INFO"
+    assert record["logger"].startswith("missiond.")
+    assert "SITL" in record["msg"]

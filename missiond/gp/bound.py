@@ -174,7 +174,9 @@ def prefix_bound_value(
     :math:`\operatorname{tr}(A_fA_f^T) = \operatorname{tr}(K^{-1}B)/s^2`. The value equals
     :func:`online_bound` with ``prefix=True``; the backward pass is written by hand
     (:class:`_PrefixCore`): two Cholesky factorisations, two Cholesky inverses and three m x m
-    products per step instead of autograd through two factorisations and a congruence.
+    products per step instead of autograd through two factorisations and a congruence. Forming
+    :math:`\Phi` multiplies the conditioning of K and D, so this form serves the learning steps only:
+    the posterior is always taken from the factored form of :func:`online_bound`.
     """
     s2 = noise_sd * noise_sd
     n = x.shape[0]

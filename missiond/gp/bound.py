@@ -42,6 +42,11 @@ class Posterior:
     L_D: torch.Tensor
     g: torch.Tensor
     k_jitter: float
+    D: torch.Tensor | None = None  # the matrix L_D factorises (kept so an update need not form L_D L_D^T)
+
+    def precision(self) -> torch.Tensor:
+        """D, the whitened posterior precision (L_D L_D^T if it was not kept)."""
+        return self.L_D @ self.L_D.mT if self.D is None else self.D
 
 
 @dataclass(frozen=True)
@@ -68,7 +73,7 @@ class OldSummary:
         const = -0.5 * (g @ g) + torch.log(torch.diagonal(L_D)).sum()
         M = None
         if with_M:
-            E = L_D @ L_D.mT - torch.eye(L_D.shape[0], dtype=L_D.dtype)
+            E = post.precision().detach() - torch.eye(L_D.shape[0], dtype=L_D.dtype)
             X = tri_solve_t(L_K, E)  # L_K^{-T} E
             M = tri_solve_t(L_K, X.mT)
             M = 0.5 * (M + M.mT)
@@ -152,7 +157,7 @@ def online_bound(
     L_D, j_D = _chol_precision(D, jitter)  # reads the lower triangle only: no need to symmetrise
     g = tri_solve(L_D, tri_solve(L_b, c))
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
-    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b, D), max(j_b, j_D))
 
 
 def prefix_bound_value(
@@ -289,11 +294,9 @@ def extend_posterior(
     n = x.shape[0]
     A_f = tri_solve(L_b, rbf(z_b, x, lengthscale, outputscale)) / noise_sd
     D = torch.zeros(m, m, dtype=x.dtype)
-    D[:p, :p] = pa.L_D @ pa.L_D.mT
-    if k:
-        D[p:, p:] = torch.eye(k, dtype=x.dtype)
-    D = D + A_f @ A_f.mT
-    D = 0.5 * (D + D.mT)
+    D[:p, :p] = pa.precision()
+    D[p:, p:].diagonal().fill_(1.0)
+    D.addmm_(A_f, A_f.mT)  # in place; Cholesky reads the lower triangle only
     L_D, j_D = _chol_precision(D, jitter)
     rhs = A_f @ y / noise_sd
     rhs[:p] += pa.L_D @ pa.g
@@ -301,7 +304,7 @@ def extend_posterior(
     value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
     value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum() + old.const
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
-    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b), max(j_b, j_D))
+    return BoundResult(value, Posterior(z_b, L_b, L_D, g, j_b, D), max(j_b, j_D))
 
 
 class _Congruence(torch.autograd.Function):
@@ -324,6 +327,11 @@ def _chol_precision(D: torch.Tensor, jitter: Jitter) -> tuple[torch.Tensor, floa
     """Cholesky of D (>= I): no base jitter; escalation relative to its largest diagonal entry."""
     scale = float(D.detach().diagonal().max())
     return robust_cholesky(D, scale, 0.0, jitter.maximum, "D (posterior precision, whitened)")
+
+
+def symmetric_from_lower(A: torch.Tensor) -> torch.Tensor:
+    """The symmetric matrix whose lower triangle is that of ``A`` (a canonical form that round-trips)."""
+    return torch.tril(A) + torch.tril(A, -1).mT
 
 
 def predict(

@@ -31,8 +31,6 @@ def robust_cholesky(
         >>> bool(torch.isfinite(L).all())
         True
     """
-    if not bool(torch.isfinite(a.detach()).all()):
-        raise FactorisationError(f"{what} contains NaN or inf; cannot factorise")
     jitter = base_jitter * scale
     while True:
         if jitter > 0.0:
@@ -42,7 +40,11 @@ def robust_cholesky(
             shifted = a
         L, info = torch.linalg.cholesky_ex(shifted)
         del shifted
-        if int(info) == 0 and bool(torch.isfinite(L.detach()).all()):
+        # NaN/inf in the lower triangle reaches the diagonal of L: checking m entries is enough
+        finite = bool(torch.isfinite(torch.diagonal(L.detach())).all())
+        if not finite and not bool(torch.isfinite(torch.tril(a.detach())).all()):
+            raise FactorisationError(f"{what} contains NaN or inf; cannot factorise")
+        if int(info) == 0 and finite:
             if jitter > base_jitter * scale * 1.5:
                 warnings.warn(
                     f"{what} is ill-conditioned: factorised with jitter {jitter:.3g} "

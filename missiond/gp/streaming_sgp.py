@@ -20,6 +20,7 @@ from missiond.gp.bound import (
     online_bound,
     predict,
     prefix_bound_value,
+    symmetric_from_lower,
 )
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
@@ -137,13 +138,13 @@ class StreamingSGP:
             )
             h = raw.value()
         res, path = self._posterior(X, Y, z_b, h, old, sel)
-        if not (torch.isfinite(res.post.L_D).all() and torch.isfinite(res.post.g).all()):
+        if not (torch.isfinite(torch.diagonal(res.post.L_D)).all() and torch.isfinite(res.post.g).all()):
             raise FactorisationError("posterior update produced non-finite factors; model left unchanged")
         # commit: nothing above touched self
         post = res.post  # contiguous copies: a restored model must compute with the same memory layout
         self._post = Posterior(
             post.z.detach().contiguous(), post.L_K.detach().contiguous(), post.L_D.detach().contiguous(),
-            post.g.detach().contiguous(), post.k_jitter,
+            post.g.detach().contiguous(), post.k_jitter, symmetric_from_lower(post.precision().detach()),
         )  # fmt: skip
         self._hyper, self._origin = h, origin
         self._n_seen = n_seen
@@ -240,6 +241,7 @@ class StreamingSGP:
             arrays["z"] = to_numpy(self._post.z)
             arrays["L_K"] = state_io.pack_lower(to_numpy(self._post.L_K))
             arrays["L_D"] = state_io.pack_lower(to_numpy(self._post.L_D))
+            arrays["D"] = state_io.pack_lower(to_numpy(self._post.precision()))
             arrays["g"] = to_numpy(self._post.g)
         return state_io.pack(type(self).__name__, header, arrays)
 
@@ -266,6 +268,7 @@ class StreamingSGP:
                 to_tensor(state_io.unpack_lower(arrays["L_D"], m)),
                 to_tensor(arrays["g"]),
                 float(head["k_jitter"]),
+                symmetric_from_lower(to_tensor(state_io.unpack_lower(arrays["D"], m))),
             )
         return gp
 

@@ -68,7 +68,7 @@ def test_streaming_state_is_small_and_independent_of_n() -> None:
         gp.update(x, y)
         sizes.append(len(gp.state_bytes()))
     assert max(sizes) - min(sizes) < 16  # only the counters in the JSON header change length
-    assert sizes[0] < 30 * 31 * 8 * 2 + 3 * 30 * 16 + 8000  # two packed triangles, Z, g, header
+    assert sizes[0] < 30 * 31 * 8 * 2 + 3 * 30 * 16 + 8000  # three packed triangles, Z, g, header
 
 
 def test_state_rejects_other_models_and_garbage() -> None:

@@ -230,13 +230,8 @@ class ExactGP:
     def from_state_bytes(cls, blob: bytes) -> ExactGP:
         """The model that wrote ``blob``."""
         head, arrays = state_io.unpack(blob, cls.__name__)
-        hyp = head["hyperparameters"]
-        gp = cls(
-            ExactGPOptions.from_dict(head["options"]),
-            hyperparameters=None if hyp is None else Hyperparameters.from_dict(hyp),
-            learn_hyperparameters=bool(head["learn_hyperparameters"]),
-            seed=int(head["seed"]),
-        )
+        options = ExactGPOptions.from_dict(head["options"])
+        gp = cls(options, **state_io.restore_keywords(head))
         gp._x, gp._y = arrays["x"], arrays["y"]
         if head["origin"] is not None:
             gp._origin = np.asarray(head["origin"], dtype=np.float64)

@@ -149,14 +149,8 @@ class SGPR:
     def from_state_bytes(cls, blob: bytes) -> SGPR:
         """The model that wrote ``blob`` (its posterior recomputed from the stored data and Z)."""
         head, arrays = state_io.unpack(blob, cls.__name__)
-        hyp = head["hyperparameters"]
-        gp = cls(
-            SGPROptions.from_dict(head["options"]),
-            hyperparameters=None if hyp is None else Hyperparameters.from_dict(hyp),
-            learn_hyperparameters=bool(head["learn_hyperparameters"]),
-            inducing_points=arrays.get("fixed_z"),
-            seed=int(head["seed"]),
-        )
+        options = SGPROptions.from_dict(head["options"])
+        gp = cls(options, inducing_points=arrays.get("fixed_z"), **state_io.restore_keywords(head))
         gp._x, gp._y = arrays["x"], arrays["y"]
         if head["origin"] is not None and "z" in arrays and gp._hyper is not None:
             gp._origin = np.asarray(head["origin"], dtype=np.float64)

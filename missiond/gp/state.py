@@ -16,6 +16,8 @@ from typing import Any, cast
 import numpy as np
 import numpy.typing as npt
 
+from missiond.gp.hyperparameters import Hyperparameters
+
 FORMAT = "missiond.gp.state"
 VERSION = 1
 _HEADER = "__header__"
@@ -69,3 +71,13 @@ def unpack_lower(v: npt.NDArray[np.float64], m: int) -> npt.NDArray[np.float64]:
     L = np.zeros((m, m), dtype=np.float64)
     L[np.tril_indices(m)] = v
     return L
+
+
+def restore_keywords(head: dict[str, Any]) -> dict[str, Any]:
+    """The constructor keywords every regressor writes into its state header, read back."""
+    hyp = head["hyperparameters"]
+    return {
+        "hyperparameters": None if hyp is None else Hyperparameters.from_dict(hyp),
+        "learn_hyperparameters": bool(head["learn_hyperparameters"]),
+        "seed": int(head["seed"]),
+    }

@@ -249,14 +249,8 @@ class StreamingSGP:
     def from_state_bytes(cls, blob: bytes) -> StreamingSGP:
         """The model that wrote ``blob`` with :meth:`state_bytes`, exactly."""
         head, arrays = state_io.unpack(blob, cls.__name__)
-        hyp = head["hyperparameters"]
-        gp = cls(
-            StreamingSGPOptions.from_dict(head["options"]),
-            hyperparameters=None if hyp is None else Hyperparameters.from_dict(hyp),
-            learn_hyperparameters=bool(head["learn_hyperparameters"]),
-            inducing_points=arrays.get("fixed_z"),
-            seed=int(head["seed"]),
-        )
+        options = StreamingSGPOptions.from_dict(head["options"])
+        gp = cls(options, inducing_points=arrays.get("fixed_z"), **state_io.restore_keywords(head))
         gp._n_seen, gp._n_updates = int(head["n_seen"]), int(head["n_updates"])
         if head["origin"] is not None:
             gp._origin = np.asarray(head["origin"], dtype=np.float64)

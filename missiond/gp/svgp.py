@@ -225,14 +225,8 @@ class SVGP:
     def from_state_bytes(cls, blob: bytes) -> SVGP:
         """The model that wrote ``blob``, exactly (including the minibatch generator)."""
         head, arrays = state_io.unpack(blob, cls.__name__)
-        hyp = head["hyperparameters"]
-        gp = cls(
-            SVGPOptions.from_dict(head["options"]),
-            hyperparameters=None if hyp is None else Hyperparameters.from_dict(hyp),
-            learn_hyperparameters=bool(head["learn_hyperparameters"]),
-            inducing_points=arrays.get("fixed_z"),
-            seed=int(head["seed"]),
-        )
+        options = SVGPOptions.from_dict(head["options"])
+        gp = cls(options, inducing_points=arrays.get("fixed_z"), **state_io.restore_keywords(head))
         gp._rng.bit_generator.state = head["rng"]
         gp._x, gp._y, gp._z, gp._m, gp._LS = arrays["x"], arrays["y"], arrays["z"], arrays["m"], arrays["LS"]
         if head["origin"] is not None:

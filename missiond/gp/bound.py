@@ -8,6 +8,7 @@ Titsias' (2009) collapsed bound, which is what :class:`~missiond.gp.sgpr.SGPR` u
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -216,7 +217,8 @@ class _PrefixCore(torch.autograd.Function):
         Kj = K.clone()
         Kj.diagonal().add_(j)
         KM = Kj[:, :p] @ M  # K M~ (m x p): M~ is M padded with zeros
-        Phi = Kj + (K_bf @ K_bf.mT) / s2 + KM @ Kj[:p, :]
+        Phi = torch.addmm(Kj, K_bf, K_bf.mT, alpha=1.0 / float(s2))
+        add_lower_product(Phi, KM, Kj[:p, :])  # the Cholesky below reads only the lower triangle
         c = K_bf @ y / s2 + Kj[:, :p] @ eta
         L_P, _ = _chol_precision(Phi, jitter)
         v = torch.cholesky_solve(c.unsqueeze(-1), L_P).squeeze(-1)
@@ -235,11 +237,10 @@ class _PrefixCore(torch.autograd.Function):
         G_P.add_(torch.outer(v, v)).mul_(-0.5)  # dF/dPhi = -(vv^T + Phi^-1)/2
         G_K = torch.cholesky_inverse(L_K).mul_(0.5)  # + K^-1 / 2
         G_K.add_(G_P).addmm_(W, W.mT, alpha=-0.5 / float(s2))
-        GKM = G_P @ KM  # G_Phi K M~ (m x p); its transpose is M~ K G_Phi
-        G_K[:, :p] += GKM
-        G_K[:p, :] += GKM.mT
+        # K is symmetric for every hyperparameter value, so <G, dK> = <sym(G), dK>: the gradient need not
+        # be symmetrised, and the two transposed terms G_Phi K M~ + M~ K G_Phi collapse into one, doubled.
+        G_K[:, :p].add_(G_P @ KM, alpha=2.0)
         G_K[:, :p] += torch.outer(v, eta)
-        G_K = 0.5 * (G_K + G_K.mT)
         GPK = G_P @ K_bf
         G_bf = (torch.outer(v, y) + 2.0 * GPK + W) / s2
         G_s2 = -(v @ (K_bf @ y)) / s2**2 - (GPK * K_bf).sum() / s2**2 - 0.5 * (W * K_bf).sum() / s2**2
@@ -321,6 +322,18 @@ class _Congruence(torch.autograd.Function):
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
         (ML,) = ctx.saved_tensors
         return ML @ (grad + grad.mT), None
+
+
+def add_lower_product(out: torch.Tensor, a: torch.Tensor, b: torch.Tensor, blocks: int = 4) -> None:
+    """``out += a @ b`` on and below the diagonal, one row block at a time; above it ``out`` is stale.
+
+    For a product that only feeds a Cholesky factorisation (which reads the lower triangle), this does
+    (blocks + 1) / (2 blocks) of the work of the full product: 62.5 % with four blocks.
+    """
+    m = out.shape[0]
+    edges = [round(i * m / blocks) for i in range(blocks + 1)]
+    for r0, r1 in itertools.pairwise(edges):
+        out[r0:r1, :r1].addmm_(a[r0:r1], b[:, :r1])
 
 
 def _chol_precision(D: torch.Tensor, jitter: Jitter) -> tuple[torch.Tensor, float]:

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from missiond.gp.constraints import LogSoftplusInterval
-from missiond.gp.kernel import rbf
+from missiond.gp.kernel import _rbf_values, rbf
 
 
 def test_rbf_matches_closed_form() -> None:
@@ -56,3 +56,22 @@ def test_constraint_stays_within_bounds(raw: float) -> None:
     assert r.grad is not None
     assert math.isfinite(float(r.grad))
     assert float(r.grad) >= 0.0
+
+
+def test_rbf_fused_gradient_matches_autograd() -> None:
+    """The fused backward in lengthscales and outputscale equals autograd's, to double precision."""
+    gen = torch.Generator().manual_seed(3)
+    x1 = torch.rand(40, 2, generator=gen, dtype=torch.float64) * 200 - 100
+    x2 = torch.rand(30, 2, generator=gen, dtype=torch.float64) * 200 - 100
+    weights = torch.randn(40, 30, generator=gen, dtype=torch.float64)
+    grads = []
+    for fused in (True, False):
+        ls = torch.tensor([25.0, 60.0], dtype=torch.float64, requires_grad=True)
+        s = torch.tensor(1.7, dtype=torch.float64, requires_grad=True)
+        K = rbf(x1, x2, ls, s) if fused else _rbf_values(x1, x2, ls, s)
+        (K * weights).sum().backward()  # type: ignore[no-untyped-call]
+        assert ls.grad is not None
+        assert s.grad is not None
+        grads.append(torch.cat([ls.grad, s.grad.reshape(1)]))
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-10, atol=1e-12)
+    assert bool((grads[0] != 0).all())

@@ -210,7 +210,7 @@ def run_micro(cfg: Config) -> Result:
     def load_only() -> None:
         StreamingSGP.from_state_bytes(blob)
 
-    res.extra["fixed_update_s"] = max(median_time(fixed_update, 3) - median_time(load_only, 3), 0.0)
+    res.extra["fixed_update_s"] = max(median_time(fixed_update, 9) - median_time(load_only, 9), 0.0)
     learned = StreamingSGP.from_state_bytes(blob)
     rep = learned.update(xb, yb, learn=True)
     res.extra["learned_update_s"] = rep.seconds

@@ -62,3 +62,23 @@ def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: flo
     if tolerance is not None:
         return max_inducing
     return min(max_inducing, max(1, math.ceil(ratio * n_seen)))
+
+
+class RegressorBase:
+    """What every regressor holds: the learning switch, the seed and the current hyperparameters."""
+
+    learn_hyperparameters: bool
+    seed: int
+    _hyper: Hyperparameters | None
+
+    def _init_base(
+        self, hyperparameters: Hyperparameters | None, learn_hyperparameters: bool, seed: int
+    ) -> None:
+        self.learn_hyperparameters = bool(learn_hyperparameters)
+        self.seed = int(seed)
+        self._hyper = hyperparameters
+
+    @property
+    def hyperparameters(self) -> Hyperparameters | None:
+        """Current values in physical units (None before the first batch if none were given)."""
+        return self._hyper

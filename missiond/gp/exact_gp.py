@@ -12,7 +12,7 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp import state as state_io
-from missiond.gp._base import initial_hyperparameters, prior_prediction
+from missiond.gp._base import RegressorBase, initial_hyperparameters, prior_prediction
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.kernel import rbf
@@ -98,7 +98,7 @@ class _ExactLML(torch.autograd.Function):
         return grad * g_ls, grad * g_os, grad * g_sd, None, None, None, None, None
 
 
-class ExactGP:
+class ExactGP(RegressorBase):
     r"""Exact GP regression (the paper's "GP" baseline).
 
     .. math::
@@ -129,18 +129,11 @@ class ExactGP:
         **overrides: Any,
     ) -> None:
         self.options = with_overrides(options or ExactGPOptions(), overrides)
-        self.learn_hyperparameters = bool(learn_hyperparameters)
-        self.seed = int(seed)
-        self._hyper = hyperparameters
+        self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._origin: FloatArray | None = None
         self._x = np.zeros((0, 2))
         self._y = np.zeros(0)
         self._fit: _Fit | None = None
-
-    @property
-    def hyperparameters(self) -> Hyperparameters | None:
-        """Current values in physical units (None before the first batch if none were given)."""
-        return self._hyper
 
     def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
         """Append the batch; when learning, re-learn on all data and refactorise. Atomic on failure."""

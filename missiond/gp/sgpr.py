@@ -10,7 +10,13 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp import state as state_io
-from missiond.gp._base import inducing_target, initial_hyperparameters, numpy_kernel, prior_prediction
+from missiond.gp._base import (
+    RegressorBase,
+    inducing_target,
+    initial_hyperparameters,
+    numpy_kernel,
+    prior_prediction,
+)
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.bound import BoundResult, online_bound, predict
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
@@ -22,7 +28,7 @@ from missiond.gp.report import UpdateReport
 from missiond.gp.validation import check_batch, check_inducing, check_points
 
 
-class SGPR:
+class SGPR(RegressorBase):
     r"""Sparse GP regression with the collapsed variational bound, refitted on all data at each update.
 
     .. math::
@@ -53,19 +59,12 @@ class SGPR:
         **overrides: Any,
     ) -> None:
         self.options = with_overrides(options or SGPROptions(), overrides)
-        self.learn_hyperparameters = bool(learn_hyperparameters)
-        self.seed = int(seed)
-        self._hyper = hyperparameters
+        self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._fixed_z = None if inducing_points is None else check_inducing(inducing_points)
         self._origin: FloatArray | None = None
         self._x = np.zeros((0, 2))
         self._y = np.zeros(0)
         self._fit: BoundResult | None = None
-
-    @property
-    def hyperparameters(self) -> Hyperparameters | None:
-        """Current values in physical units (None before the first batch if none were given)."""
-        return self._hyper
 
     def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
         """Append the batch and refit on all data; a failed update leaves the model unchanged."""

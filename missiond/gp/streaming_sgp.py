@@ -10,7 +10,13 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp import state as state_io
-from missiond.gp._base import inducing_target, initial_hyperparameters, numpy_kernel, prior_prediction
+from missiond.gp._base import (
+    RegressorBase,
+    inducing_target,
+    initial_hyperparameters,
+    numpy_kernel,
+    prior_prediction,
+)
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.bound import (
     BoundResult,
@@ -31,7 +37,7 @@ from missiond.gp.report import UpdateReport
 from missiond.gp.validation import check_batch, check_inducing, check_points
 
 
-class StreamingSGP:
+class StreamingSGP(RegressorBase):
     r"""Streaming sparse GP: each batch is seen once, then forgotten; the map is q(u) at inducing inputs.
 
     After batch t the model keeps only Z_a, q(u_a) = N(m_a, S_a) and K'_aa (at the hyperparameters
@@ -76,9 +82,9 @@ class StreamingSGP:
         **overrides: Any,
     ) -> None:
         self.options = with_overrides(options or StreamingSGPOptions(), overrides)
-        self.learn_hyperparameters = bool(learn_hyperparameters)
-        self.seed = int(seed)  # StreamingSGP draws no random numbers; kept for a uniform interface
-        self._hyper = hyperparameters
+        self._init_base(
+            hyperparameters, learn_hyperparameters, seed
+        )  # StreamingSGP draws no random numbers; kept for a uniform interface
         self._fixed_z = None if inducing_points is None else check_inducing(inducing_points)
         self._origin: FloatArray | None = None
         self._post: Posterior | None = None
@@ -86,11 +92,6 @@ class StreamingSGP:
         self._n_updates = 0
 
     # -- public figures -------------------------------------------------------------------------
-    @property
-    def hyperparameters(self) -> Hyperparameters | None:
-        """Current values in physical units (None before the first batch if none were given)."""
-        return self._hyper
-
     @property
     def n_seen(self) -> int:
         """Number of observations absorbed so far."""

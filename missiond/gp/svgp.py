@@ -12,7 +12,13 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp import state as state_io
-from missiond.gp._base import inducing_target, initial_hyperparameters, numpy_kernel, prior_prediction
+from missiond.gp._base import (
+    RegressorBase,
+    inducing_target,
+    initial_hyperparameters,
+    numpy_kernel,
+    prior_prediction,
+)
 from missiond.gp._types import DTYPE, FloatArray, to_numpy, to_tensor
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
@@ -26,7 +32,7 @@ from missiond.gp.validation import check_batch, check_inducing, check_points
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-class SVGP:
+class SVGP(RegressorBase):
     r"""Uncollapsed sparse variational GP trained by minibatch Adam (the paper's "SGP" baseline).
 
     Whitened: :math:`u = L v`, :math:`K_{uu} = LL^T`, :math:`q(v) = \mathcal N(m, S)`, :math:`S = L_S L_S^T`.
@@ -59,10 +65,8 @@ class SVGP:
         **overrides: Any,
     ) -> None:
         self.options = with_overrides(options or SVGPOptions(), overrides)
-        self.learn_hyperparameters = bool(learn_hyperparameters)
-        self.seed = int(seed)
+        self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._rng = np.random.default_rng(seed)
-        self._hyper = hyperparameters
         self._fixed_z = None if inducing_points is None else check_inducing(inducing_points)
         self._origin: FloatArray | None = None
         self._x = np.zeros((0, 2))
@@ -70,11 +74,6 @@ class SVGP:
         self._z = np.zeros((0, 2))  # centred
         self._m = np.zeros(0)
         self._LS = np.zeros((0, 0))
-
-    @property
-    def hyperparameters(self) -> Hyperparameters | None:
-        """Current values in physical units (None before the first batch if none were given)."""
-        return self._hyper
 
     def _select(self, xc: FloatArray, h: Hyperparameters, n_seen: int) -> InducingSelection:
         o = self.options

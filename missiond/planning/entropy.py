@@ -14,7 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missiond.planning.errors import PlanningError
+from missiond.planning.path import Path, PlanInfo
 from missiond.planning.protocol import Belief
+from missiond.planning.timing import Stopwatch
 
 logger = logging.getLogger(__name__)
 
@@ -114,3 +116,21 @@ def mean_entropy_along(
     """The length-weighted mean entropy (nats) along a polyline, from one batched predict."""
     samples = resample_polyline(points, spacing_m, max_points)
     return length_weighted_mean(samples, entropy_at(belief, samples))
+
+
+def scored_path(
+    planner: str, waypoints: NDArray[np.float64], belief: Belief, budget_m: float, watch: Stopwatch
+) -> Path:
+    """A path whose objective is its length-weighted mean entropy (the baselines' own measure)."""
+    with watch("gp_predict"):
+        mean_h = mean_entropy_along(waypoints, belief)
+    info = PlanInfo(
+        planner=planner,
+        nodes=waypoints.shape[0],
+        seconds=watch.elapsed(),
+        expected_information=mean_h,
+        mean_entropy_nats=mean_h,
+        budget_m=float(budget_m),
+        timings_s=watch.totals,
+    )
+    return Path(waypoints, info)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from shapely import affinity
 from shapely.geometry import LineString
 
-from missiond.planning.entropy import mean_entropy_along
+from missiond.planning.entropy import scored_path
 from missiond.planning.errors import PlanningError
 from missiond.planning.occupancy import OccupancyGrid
 from missiond.planning.path import Path, PlanInfo, empty_path, truncate_polyline
@@ -101,18 +101,7 @@ class Lawnmower:
         waypoints = np.vstack(route)
         keep = np.concatenate([[True], np.any(np.diff(waypoints, axis=0) != 0, axis=1)])
         waypoints = truncate_polyline(waypoints[keep], float(budget_m))
-        with watch("gp_predict"):
-            mean_h = mean_entropy_along(waypoints, belief)
-        info = PlanInfo(
-            planner=name,
-            nodes=waypoints.shape[0],
-            seconds=watch.elapsed(),
-            expected_information=mean_h,
-            mean_entropy_nats=mean_h,
-            budget_m=float(budget_m),
-            timings_s=watch.totals,
-        )
-        return Path(waypoints, info)
+        return scored_path(name, waypoints, belief, budget_m, watch)
 
     # --- lanes ---------------------------------------------------------------------------------------
 

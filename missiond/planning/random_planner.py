@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from missiond.planning.entropy import mean_entropy_along
+from missiond.planning.entropy import scored_path
 from missiond.planning.errors import PlanningError
 from missiond.planning.path import Path, PlanInfo, empty_path
 from missiond.planning.protocol import Belief, PointLike
@@ -85,15 +85,4 @@ class RandomPlanner:
                 root.reshape(1, 2), PlanInfo(name, 0, watch.elapsed(), reason=reason, budget_m=budget_m)
             )
         waypoints = np.vstack(points)
-        with watch("gp_predict"):
-            mean_h = mean_entropy_along(waypoints, belief)
-        info = PlanInfo(
-            planner=name,
-            nodes=waypoints.shape[0],
-            seconds=watch.elapsed(),
-            expected_information=mean_h,
-            mean_entropy_nats=mean_h,
-            budget_m=float(budget_m),
-            timings_s=watch.totals,
-        )
-        return Path(waypoints, info)
+        return scored_path(name, waypoints, belief, budget_m, watch)

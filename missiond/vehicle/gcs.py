@@ -42,7 +42,7 @@ from missiond.vehicle.fanout import Fanout
 from missiond.vehicle.geodesy import deg_to_e7
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import GcsOptions
-from missiond.vehicle.transport import MavlinkTransport, MavMessage
+from missiond.vehicle.transport import MavlinkTransport, MavMessage, onboard_heartbeat
 
 logger = logging.getLogger(__name__)
 
@@ -203,15 +203,7 @@ class GcsLink:
     async def _heartbeat_loop(self) -> None:
         period = 1.0 / self.options.heartbeat_rate_hz
         while True:
-            self._send(
-                self._transport.mav.heartbeat_encode(
-                    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-                    mavlink2.MAV_AUTOPILOT_INVALID,
-                    0,
-                    0,
-                    mavlink2.MAV_STATE_ACTIVE,
-                )
-            )
+            self._send(onboard_heartbeat(self._transport.mav))
             await self.clock.sleep(period)
 
     async def _figures_loop(self) -> None:

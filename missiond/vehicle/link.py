@@ -44,7 +44,7 @@ from missiond.vehicle.errors import (
 from missiond.vehicle.fanout import Fanout
 from missiond.vehicle.geodesy import LocalFrame, deg_to_e7, e7_to_deg, valid_lat_lon
 from missiond.vehicle.options import LinkOptions
-from missiond.vehicle.transport import MavlinkTransport, MavMessage
+from missiond.vehicle.transport import MavlinkTransport, MavMessage, onboard_heartbeat
 from missiond.vehicle.waiting import Pulse, wait_for, wait_until
 
 logger = logging.getLogger(__name__)
@@ -454,15 +454,7 @@ class MavlinkLink:
     async def _heartbeat_loop(self) -> None:
         period = 1.0 / self.options.heartbeat_rate_hz
         while True:
-            self._transport.send(
-                self._transport.mav.heartbeat_encode(
-                    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-                    mavlink2.MAV_AUTOPILOT_INVALID,
-                    0,
-                    0,
-                    mavlink2.MAV_STATE_ACTIVE,
-                )
-            )
+            self._transport.send(onboard_heartbeat(self._transport.mav))
             await self.clock.sleep(period)
 
     async def _watchdog_loop(self) -> None:

@@ -194,3 +194,10 @@ class MavlinkTransport:
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+
+
+def onboard_heartbeat(mav: Any) -> Any:
+    """The HEARTBEAT of our own component: an onboard controller, not an autopilot, active."""
+    return mav.heartbeat_encode(
+        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+    )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -67,9 +68,11 @@ def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: flo
 class RegressorBase:
     """What every regressor holds: the learning switch, the seed and the current hyperparameters."""
 
+    options: LearningOptions
     learn_hyperparameters: bool
     seed: int
     _hyper: Hyperparameters | None
+    _origin: FloatArray | None
 
     def _init_base(
         self, hyperparameters: Hyperparameters | None, learn_hyperparameters: bool, seed: int
@@ -82,3 +85,13 @@ class RegressorBase:
     def hyperparameters(self) -> Hyperparameters | None:
         """Current values in physical units (None before the first batch if none were given)."""
         return self._hyper
+
+    def _base_header(self) -> dict[str, Any]:
+        """The state-header fields every regressor writes (read back by `state.restore_keywords`)."""
+        return {
+            "options": self.options.to_dict(),
+            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
+            "learn_hyperparameters": self.learn_hyperparameters,
+            "seed": self.seed,
+            "origin": None if self._origin is None else self._origin.tolist(),
+        }

@@ -128,7 +128,7 @@ class ExactGP(RegressorBase):
         seed: int = 0,
         **overrides: Any,
     ) -> None:
-        self.options = with_overrides(options or ExactGPOptions(), overrides)
+        self.options: ExactGPOptions = with_overrides(options or ExactGPOptions(), overrides)
         self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._origin: FloatArray | None = None
         self._x = np.zeros((0, 2))
@@ -211,11 +211,7 @@ class ExactGP(RegressorBase):
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, origin and all data (the factorisation is recomputed on load)."""
         header: dict[str, Any] = {
-            "options": self.options.to_dict(),
-            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
-            "learn_hyperparameters": self.learn_hyperparameters,
-            "seed": self.seed,
-            "origin": None if self._origin is None else self._origin.tolist(),
+            **self._base_header(),
         }
         return state_io.pack(type(self).__name__, header, {"x": self._x, "y": self._y})
 

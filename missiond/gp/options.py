@@ -84,8 +84,8 @@ def _check_inducing(ratio: float, max_inducing: int, tolerance: float | None, fl
 
 
 @dataclass(frozen=True)
-class StreamingSGPOptions(LearningOptions):
-    """Options of :class:`~missiond.gp.streaming_sgp.StreamingSGP`.
+class InducingOptions(LearningOptions):
+    """Learning options plus the inducing-point growth rule shared by the sparse regressors.
 
     Ratio mode (default): m = ceil(``inducing_ratio`` * n_seen), capped by ``max_inducing``. Tolerance
     mode (``inducing_tolerance`` set): grow until the largest residual variance is below
@@ -104,17 +104,13 @@ class StreamingSGPOptions(LearningOptions):
 
 
 @dataclass(frozen=True)
-class SGPROptions(LearningOptions):
+class StreamingSGPOptions(InducingOptions):
+    """Options of :class:`~missiond.gp.streaming_sgp.StreamingSGP` (Z_a pivoted first, then the batch)."""
+
+
+@dataclass(frozen=True)
+class SGPROptions(InducingOptions):
     """Options of :class:`~missiond.gp.sgpr.SGPR` (inducing inputs re-pivoted over all data)."""
-
-    inducing_ratio: float = 0.15
-    max_inducing: int = 2000
-    inducing_tolerance: float | None = None
-    inducing_floor: float = 1e-6
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        _check_inducing(self.inducing_ratio, self.max_inducing, self.inducing_tolerance, self.inducing_floor)
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ class SGPR(RegressorBase):
         seed: int = 0,
         **overrides: Any,
     ) -> None:
-        self.options = with_overrides(options or SGPROptions(), overrides)
+        self.options: SGPROptions = with_overrides(options or SGPROptions(), overrides)
         self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._fixed_z = None if inducing_points is None else check_inducing(inducing_points)
         self._origin: FloatArray | None = None
@@ -131,11 +131,7 @@ class SGPR(RegressorBase):
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, origin and all data (the fit is recomputed on load)."""
         header: dict[str, Any] = {
-            "options": self.options.to_dict(),
-            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
-            "learn_hyperparameters": self.learn_hyperparameters,
-            "seed": self.seed,
-            "origin": None if self._origin is None else self._origin.tolist(),
+            **self._base_header(),
         }
         arrays: dict[str, npt.NDArray[Any]] = {"x": self._x, "y": self._y}
         if self._fit is not None:

@@ -81,7 +81,7 @@ class StreamingSGP(RegressorBase):
         seed: int = 0,
         **overrides: Any,
     ) -> None:
-        self.options = with_overrides(options or StreamingSGPOptions(), overrides)
+        self.options: StreamingSGPOptions = with_overrides(options or StreamingSGPOptions(), overrides)
         self._init_base(
             hyperparameters, learn_hyperparameters, seed
         )  # StreamingSGP draws no random numbers; kept for a uniform interface
@@ -226,11 +226,7 @@ class StreamingSGP(RegressorBase):
     def state_bytes(self) -> bytes:
         """Everything needed to continue (options, hyperparameters, prior mean, counters, q(u)): O(m^2)."""
         header: dict[str, Any] = {
-            "options": self.options.to_dict(),
-            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
-            "learn_hyperparameters": self.learn_hyperparameters,
-            "seed": self.seed,
-            "origin": None if self._origin is None else self._origin.tolist(),
+            **self._base_header(),
             "n_seen": self._n_seen,
             "n_updates": self._n_updates,
             "k_jitter": None if self._post is None else self._post.k_jitter,

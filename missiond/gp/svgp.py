@@ -64,7 +64,7 @@ class SVGP(RegressorBase):
         seed: int = 0,
         **overrides: Any,
     ) -> None:
-        self.options = with_overrides(options or SVGPOptions(), overrides)
+        self.options: SVGPOptions = with_overrides(options or SVGPOptions(), overrides)
         self._init_base(hyperparameters, learn_hyperparameters, seed)
         self._rng = np.random.default_rng(seed)
         self._fixed_z = None if inducing_points is None else check_inducing(inducing_points)
@@ -202,12 +202,8 @@ class SVGP(RegressorBase):
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, generator state, all data and q(v)."""
         header: dict[str, Any] = {
-            "options": self.options.to_dict(),
-            "hyperparameters": None if self._hyper is None else self._hyper.to_dict(),
-            "learn_hyperparameters": self.learn_hyperparameters,
-            "seed": self.seed,
+            **self._base_header(),
             "rng": self._rng.bit_generator.state,
-            "origin": None if self._origin is None else self._origin.tolist(),
         }
         arrays: dict[str, npt.NDArray[Any]] = {
             "x": self._x,

@@ -123,8 +123,11 @@ def test_start_in_obstacle_is_refused_by_every_planner(
     except PlanningError:
         assume(False)
         return
-    poly = ws.obstacles
-    p = poly.representative_point()
+    # A sliver obstacle (two vertices a hair apart) has no inside to start in: test on a real one.
+    parts = list(getattr(ws.obstacles, "geoms", [ws.obstacles]))
+    biggest = max(parts, key=lambda part: part.area)
+    assume(biggest.area > 1.0)
+    p = biggest.representative_point()
     assume(ws.fence.covers(p))
     belief = BumpBelief((p.x, p.y))
     for kind in KINDS:

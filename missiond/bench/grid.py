@@ -41,7 +41,7 @@ class ExactReduction(Options):
         1000, 0, None, doc="hyperparameters relearned every batch up to this many samples, then at doublings"
     )
     learn_until_n: int = option(2500, 0, None, doc="no relearning past this many samples")
-    max_steps: int = option(30, 1, None, doc="cap on the learning steps of one delayed relearning")
+    max_steps: int = option(150, 1, None, doc="cap on the learning steps of one delayed relearning")
 
     def describe(self) -> str:
         """One line for the tables."""
@@ -49,7 +49,7 @@ class ExactReduction(Options):
             f"ExactGP reduction: its posterior takes every batch up to {self.absorb_every_batch_until_n} "
             f"samples, then only at doubling counts; hyperparameters are relearned every batch up to "
             f"{self.learn_every_batch_until_n} samples, then at doubling counts up to {self.learn_until_n} "
-            f"(a relearning after k batches takes k x the steps, at most {self.max_steps}), then fixed"
+            f"(a relearning after k batches may take k x the steps, at most {self.max_steps}), then fixed"
         )
 
 

@@ -10,7 +10,8 @@ every batch up to `absorb_every_batch_until_n` samples and then only when the co
 batches in between wait, and the map planned on is older); its hyperparameters are relearned every
 batch up to `learn_every_batch_until_n` samples, then at doubling counts up to `learn_until_n`, then
 kept. So that it learns about as much as the models it is compared with, a relearning after k
-batches without one takes k times the configured steps (at most `max_steps`).
+batches without one may take k times the configured steps (at most `max_steps`, never fewer than
+the configured cap; L-BFGS stops earlier at convergence).
 """
 
 from __future__ import annotations
@@ -128,7 +129,11 @@ class BenchMapper:
         if r is None or not learn or self.batches_unlearned == 0 or not isinstance(options, LearningOptions):
             yield
             return
-        steps = min(r.max_steps, options.steps_per_update * (1 + self.batches_unlearned))
+        # never fewer than the configured cap: L-BFGS stops at convergence anyway
+        steps = max(
+            options.steps_per_update,
+            min(r.max_steps, options.steps_per_update * (1 + self.batches_unlearned)),
+        )
         model.options = dataclasses.replace(options, steps_per_update=steps)  # type: ignore[attr-defined]
         try:
             yield

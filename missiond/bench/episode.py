@@ -81,6 +81,17 @@ def splice(route: FloatArray, waypoint_index: int, plan: FloatArray) -> FloatArr
     return np.vstack([keep, np.asarray(plan, dtype=np.float64)[1:]])
 
 
+def deadline_counts(budget_after_route_m: float, margin_m: float) -> bool:
+    """Whether the end of the boat's route is a replan deadline that can be missed.
+
+    It is one only while the boat could still drive on after it: more budget (time and distance) left
+    past the route's end than `margin_m`, the shortest plan the follower can drive (its switch radius
+    and a second at cruise speed). In the last seconds of a mission no plan could be driven, so a route
+    ending there, or a plan finishing after it, misses nothing.
+    """
+    return budget_after_route_m > margin_m
+
+
 class FlatBelief:
     """Equal variance everywhere: before any data every place is as informative."""
 
@@ -241,8 +252,10 @@ class Episode:
                 self._drain()
                 self._learn(now_s, period_s)
             progress = follower.progress
-            budget_left = self._budget_left_m(now_s, progress.remaining_m) > 1.0
-            if progress.state == "done" and budget_left and not missed_this_route:
+            budget_left_m = self._budget_left_m(now_s, progress.remaining_m)
+            budget_left = budget_left_m > 1.0
+            ended = progress.state == "done" and not missed_this_route
+            if ended and deadline_counts(budget_left_m, self.replan_margin_m):
                 missed_this_route = True
                 self.rec.missed_deadlines += 1
                 logger.info("%s: the boat reached its route's end at %.1f s", self.spec.run_id, now_s)
@@ -337,7 +350,8 @@ class Episode:
             route = None
         seconds = time.process_time() - t0
         self.rec.plan_s += seconds
-        if remaining_m is not None and seconds > remaining_m / self.speed_mps:
+        late = remaining_m is not None and seconds > remaining_m / self.speed_mps
+        if late and deadline_counts(budget_m, self.replan_margin_m):
             self.rec.missed_deadlines += 1
             logger.info(
                 "%s: a plan took %.2f s, the route ended in %.1f m", self.spec.run_id, seconds, remaining_m

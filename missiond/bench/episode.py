@@ -454,8 +454,22 @@ class Episode:
                 "samples": [p[3] for p in rec.curve],
             },
             "update_times": [[u.n_seen, u.m_inducing, u.seconds, u.steps] for u in mapper.updates],
+            "hyperparameters": _hyperparameters(mapper.regressor),
             "track": rec.track,
         }
+
+
+def _hyperparameters(regressor: Any) -> dict[str, Any] | None:
+    """The final model's kernel, noise and mean (the lengthscales explain many a map)."""
+    h = getattr(regressor, "hyperparameters", None)
+    if h is None:
+        return None
+    return {
+        "lengthscale_m": [float(v) for v in h.lengthscale_m],
+        "outputscale": float(h.outputscale),
+        "noise_sd": float(h.noise_sd),
+        "mean": float(h.mean),
+    }
 
 
 async def _wait_open(link: MavlinkLink, entering: asyncio.Future[Any]) -> None:

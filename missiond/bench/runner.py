@@ -43,8 +43,15 @@ class BenchJob:
     torch_threads: int = 1
 
     def config(self) -> MissionConfig:
-        """The mission config of every run."""
-        return load_config(Path(self.config_path), list(self.overrides))
+        """The mission config of every run, with the link's and the SITL's origin the mission frame's.
+
+        As the mission aligns them: the link converts fixes with its origin and the SITL simulates around
+        its own, so a config that moves the SITL's home (to place a raster) must move the link's too.
+        """
+        from missiond.mission.world import align_origins, build_frame
+
+        config = load_config(Path(self.config_path), list(self.overrides))
+        return align_origins(config, build_frame(config))
 
 
 _WORLDS: dict[tuple[str, tuple[str, ...]], World] = {}
@@ -54,11 +61,14 @@ def world_of(job: BenchJob) -> World:
     """The field, workspace and scoring grid of `job`'s config, built once per process."""
     key = (job.config_path, job.overrides)
     if key not in _WORLDS:
-        from missiond.mission.builders import build_field, build_workspace
+        from missiond.mission.world import build_field, build_frame, build_workspace
 
         config = job.config()
-        field_ = build_field(config.field)
-        workspace = build_workspace(config, field_)
+        frame = build_frame(
+            config
+        )  # a raster is placed by its CRS in the mission's frame, as the mission does
+        field_ = build_field(config.field, frame)
+        workspace = build_workspace(config, field_, frame)
         _WORLDS[key] = World(field_, workspace, Evaluator(field_, workspace))
     return _WORLDS[key]
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import io
 import logging
 import math
@@ -32,7 +33,7 @@ from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
 from missiond.config import MissionConfig
 from missiond.field.types import grid_points
-from missiond.gp import Regressor, load_state
+from missiond.gp import MapperOptions, Regressor, load_state
 from missiond.mission.samples import Batch, SampleLedger
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
@@ -103,6 +104,7 @@ class Mapper:
         """Set once the current worker has answered (cleared when it is restarted)."""
         self._replied = asyncio.Event()
         self._version = 0
+        status.inducing_cap = inducing_cap(config)
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -173,8 +175,16 @@ class Mapper:
     # -- batches -----------------------------------------------------------------------------------
 
     async def _batches(self) -> None:
+        # Paced by deadlines, not by sleeps between them: the commit each period awaits never pushes the
+        # next one later (at 50x, 30 ms a period lost one batch in six). Behind by more than a period
+        # (a stalled loop), the schedule restarts from now instead of bursting tiny batches.
+        period_s = self.config.gp.update_period_s
+        due_s = self.clock.now_s() + period_s
         while True:
-            await self.clock.sleep(self.config.gp.update_period_s)
+            await self.clock.sleep(due_s - self.clock.now_s())
+            due_s += period_s
+            if due_s <= self.clock.now_s():
+                due_s = self.clock.now_s() + period_s
             await self.flush()
             batch = self._take_batch()
             if batch is not None:
@@ -303,7 +313,7 @@ class Mapper:
     async def _start_worker(self, *, warm_up: bool = False) -> None:
         in_flight = self.ledger.in_flight()
         spec = WorkerSpec(
-            gp=self.config.gp.at_clock(self.config.clock.spec.scale),  # learning fits the period
+            gp=worker_gp_options(self.config),
             zenoh=worker_endpoints(self.config.zenoh),
             batch_key=self.keys.gp_batch,
             posterior_key=self.keys.gp_posterior,
@@ -337,6 +347,24 @@ class Mapper:
         """The forced exit: no waiting."""
         if self._process is not None and self._process.is_alive():
             self._process.kill()
+
+
+def inducing_cap(config: MissionConfig) -> int:
+    """The most inducing points the worker may keep: one update must fit in one period of wall time.
+
+    An update's fixed cost (the summary's m x m factors, the posterior's bytes, the daemon's restore and
+    renders) grows as m^2 and no learning cap bounds it, so m is capped at `mission.inducing_at_1s` times
+    the square root of the update period in wall seconds (at 50x a 10 s period is 0.2 s: 250 points).
+    """
+    period_wall_s = config.gp.update_period_s / config.clock.spec.scale
+    derived = max(1, math.floor(config.mission.inducing_at_1s * math.sqrt(period_wall_s)))
+    return min(config.gp.max_inducing, derived)
+
+
+def worker_gp_options(config: MissionConfig) -> MapperOptions:
+    """The `[gp]` options the worker builds its regressor from: learning and inducing fit the period."""
+    learning = config.gp.at_clock(config.clock.spec.scale)
+    return dataclasses.replace(learning, max_inducing=inducing_cap(config))
 
 
 def map_npz(belief: Belief, workspace: Workspace, cells: int = 50) -> bytes:

@@ -17,6 +17,11 @@ class MissionOptions(Options):
     (in the sensor's own unit: metres of depth for `depth`), its position is inside the workspace, and
     the fix it was paired with is at most `fix_max_age_s` old. The GP worker is restarted from the last
     checkpoint when it dies or has not answered a waiting batch within `worker_timeout_s` (wall seconds).
+
+    An update's fixed cost grows with the square of its inducing points (the summary's m x m factors, the
+    posterior's bytes), and the learning cap (`gp.learning_share`) does not bound it: the worker's
+    `max_inducing` is therefore at most `inducing_at_1s` x sqrt(the update period in wall seconds), so
+    one update fits in one period at the clock's rate (`status.inducing_cap`).
     """
 
     vehicle_id: str = option("usv1", doc="names this vehicle's zenoh keys (1-32 of A-Z a-z 0-9 _ -)")
@@ -35,6 +40,15 @@ class MissionOptions(Options):
     commit_period_s: float = option(0.25, 0.01, 10.0, doc="group-commit period of samples, wall seconds")
     worker_timeout_s: float = option(30.0, 1.0, 3600.0, doc="restart a GP worker silent this long")
     final_update_timeout_s: float = option(5.0, 0.0, 60.0, doc="bound on the last update at shutdown")
+    drain_timeout_s: float = option(
+        120.0, 0.0, 3600.0, doc="wall seconds to learn the backlog when the mission ends by time or budget"
+    )
+    inducing_at_1s: int = option(
+        560,
+        1,
+        100_000,
+        doc="inducing points an update affords in 1 wall second a period (x sqrt of the wall period)",
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

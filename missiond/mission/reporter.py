@@ -59,7 +59,8 @@ class Reporter:
         self.path: dict[str, Any] | None = None
         self.track: list[list[float]] = []
         self.map_queries = 0
-        self._prerenders: set[asyncio.Task[bytes]] = set()
+        self._prerenders: set[asyncio.Task[None]] = set()
+        self._render_next: Belief | None = None
         self.snapshot: bytes | None = None
         """The last published status: queries get a consistent copy, never one half refreshed."""
 
@@ -87,12 +88,21 @@ class Reporter:
         return self.map_server.render(belief.model, selector, belief.version)
 
     def prerender(self, belief: Belief) -> None:
-        """Render the default `map` grid of a new posterior in a thread, so queries find it ready."""
-        task = asyncio.get_running_loop().create_task(
-            asyncio.to_thread(self.map_server.render, belief.model, MapRequest(), belief.version)
-        )
-        self._prerenders.add(task)
-        task.add_done_callback(self._prerenders.discard)
+        """Render the default `map` grid of a new posterior in a thread, so queries find it ready.
+
+        One render at a time: posteriors that arrive while one renders are skipped but the newest (on a
+        fast clock they come faster than a grid is predicted, and each render costs the daemon a core).
+        """
+        self._render_next = belief
+        if not self._prerenders:
+            task = asyncio.get_running_loop().create_task(self._prerender_newest(), name="map prerender")
+            self._prerenders.add(task)
+            task.add_done_callback(self._prerenders.discard)
+
+    async def _prerender_newest(self) -> None:
+        while (belief := self._render_next) is not None:
+            self._render_next = None
+            await asyncio.to_thread(self.map_server.render, belief.model, MapRequest(), belief.version)
 
     def _belief_state(self) -> bytes | None:
         belief = self.mapper.belief

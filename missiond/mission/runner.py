@@ -45,7 +45,7 @@ from missiond.mission.mapquery import MapServer
 from missiond.mission.replanner import Replanner
 from missiond.mission.reporter import Reporter
 from missiond.mission.samples import Sample, SampleLedger, Validator
-from missiond.mission.sitl_process import SitlProcess
+from missiond.mission.sitl_process import SitlProcess, telemetry_at_clock
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
 from missiond.mission.virtual_sensor import build_virtual_sensor
@@ -78,8 +78,9 @@ MAX_HEALTHY_LAG_S = 1.0
 FIRST_FIX_WAIT_S = 5.0
 """Wall seconds a real boat's first fix is waited for at connect (to refuse one outside its fence early);
 without one by then the check is made when the mission starts (no GPS lock must not hold up READY=1)."""
-DRAIN_TIMEOUT_S = 120.0
-"""Wall seconds the worker may take to learn its backlog when the mission ends by time or budget."""
+BACKLOG_EXIT_CODE = 3
+"""Ended by time or budget with accepted samples the drain bound left unlearned: phase `stopped`,
+resumable; `--resume` learns them (a systemd unit restarting on failure with `--resume` does so)."""
 WORKER_READY_TIMEOUT_S = 60.0
 """Wall seconds to wait for the GP worker before the boat starts (it imports torch, on a busy machine)."""
 
@@ -184,7 +185,7 @@ class MissionRunner:
     # -- lifecycle ----------------------------------------------------------------------------------
 
     async def run(self) -> int:
-        """The whole mission; the exit code (0 done, 1 failed)."""
+        """The whole mission; the exit code (0 done or stopped by a signal, 1 failed, 3 a backlog left)."""
         loop = asyncio.get_running_loop()
         for signum in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(signum, self._on_signal)
@@ -193,6 +194,8 @@ class MissionRunner:
             await self._run()
             self.status.phase = "stopped" if self.should_exit.is_set() else "done"
             code = 0
+            if self.status.phase == "done" and self._backlog():
+                code = self._stop_with_backlog()
         except* Exception as group:  # a fault, or a component that crashed inside the TaskGroup
             self._fail(group.exceptions[0])
         finally:
@@ -201,6 +204,20 @@ class MissionRunner:
             await self._save()
         self._print_summary()
         return code
+
+    def _backlog(self) -> int:
+        """Accepted samples the model has not learned (after the drain: what it could not learn in time)."""
+        return self.store.committed - self.ledger.used
+
+    def _stop_with_backlog(self) -> int:
+        """Not done: a backlog outlasted the drain bound; resumable, `--resume` learns the rest."""
+        self.status.phase = "stopped"
+        self.status.reason = (
+            f"{self._backlog()} accepted samples not learned within mission.drain_timeout_s = "
+            f"{self.config.mission.drain_timeout_s:g} s: --resume learns them"
+        )
+        logger.warning("mission over, not done: %s", self.status.reason)
+        return BACKLOG_EXIT_CODE
 
     def _fail(self, exc: BaseException) -> None:
         self.status.phase = "failed"
@@ -241,16 +258,17 @@ class MissionRunner:
         """Start the SITL (when simulated) and connect the autopilot link."""
         link_options = self.config.link
         if self.config.mission.vehicle == "sitl":
+            simulated = telemetry_at_clock(self.config)
             port = free_udp_port()
             start = self.workspace.nearest_free_point(
                 (self.config.sitl.start_x_m, self.config.sitl.start_y_m)
             )
             self._sitl = await stack.enter_async_context(
-                SitlProcess(self.config, port, (float(start[0]), float(start[1])))
+                SitlProcess(simulated, port, (float(start[0]), float(start[1])))
             )
             sitl = self.config.sitl
             link_options = replace(
-                link_options,
+                simulated.link,
                 url=f"udpin:127.0.0.1:{port}",
                 target_system=sitl.system_id,
                 origin_lat_deg=sitl.origin_lat_deg,
@@ -473,9 +491,12 @@ class MissionRunner:
                 logger.warning(
                     "the GP worker is not up after %.0f s: starting anyway", WORKER_READY_TIMEOUT_S
                 )
-            await self._start(link, follower, replanner, mapper, reporter)
-            # Readings count from the start of the survey: the boat waiting at the dock maps nothing.
-            tasks["ingest"] = group.create_task(ingest.run(link), name="ingest")
+            if self._work_left():
+                await self._start(link, follower, replanner, mapper, reporter)
+                # Readings count from the start of the survey: the boat waiting at the dock maps nothing.
+                tasks["ingest"] = group.create_task(ingest.run(link), name="ingest")
+            else:  # resumed after time or budget ran out: only the backlog is left to learn, no new samples
+                logger.info("mission time or budget spent: learning the %d samples left", self._backlog())
             outcome = await self._until_done(link, follower)
             self.end_s = self._mission_time_s()
             logger.info("mission ends (%s) at %.0f s", outcome, self.end_s)
@@ -484,6 +505,10 @@ class MissionRunner:
                 task.cancel()
         if self._report is not None:
             self._report.event("done", f"{self.status.samples_used} samples")
+
+    def _work_left(self) -> bool:
+        mission = self.config.mission
+        return self._mission_time_s() < mission.duration_s and self.offset_m < mission.budget_m
 
     async def _until_done(self, link: MavlinkLink, follower: PathFollower) -> Outcome:
         mission = self.config.mission
@@ -525,13 +550,14 @@ class MissionRunner:
         # 2. HOLD, confirmed, unless an operator has the boat (never take it from them).
         await self._hold(link, follower)
         # 3. No new samples, then the last batch and every batch in flight learned (bounded).
-        tasks["ingest"].cancel()
-        await asyncio.gather(tasks["ingest"], return_exceptions=True)
+        if "ingest" in tasks:
+            tasks["ingest"].cancel()
+            await asyncio.gather(tasks["ingest"], return_exceptions=True)
         if signalled:
             left_s = STOP_BUDGET_S - (time.monotonic() - began) - 2.0
             bound_s = max(0.0, min(self.config.mission.final_update_timeout_s, left_s))
         else:  # the mission is over, nothing is waiting: every batch taken is learned (bounded all the same)
-            bound_s = max(self.config.mission.final_update_timeout_s, DRAIN_TIMEOUT_S)
+            bound_s = self.config.mission.drain_timeout_s
         await mapper.final_update(bound_s)
         # 4. The checkpoint was written with the last reply; the status says what is left.
         reporter.publish_status()

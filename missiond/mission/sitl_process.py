@@ -52,6 +52,27 @@ async def serve_config(
         raise ConfigError("clock.mode", str(error)) from None
 
 
+TELEMETRY_WALL_HZ = 250.0
+"""The most a telemetry stream of the simulated boat sends per wall second. On a fast clock each stream
+multiplies by the scale (10 Hz at 50x is 500 a wall second), and the daemon's loop parses every frame in
+Python: at 50x the streams are thinned to 5 Hz of mission time. The sensor's readings are never thinned."""
+
+
+def telemetry_at_clock(config: MissionConfig) -> MissionConfig:
+    """The config with the SITL's streams, and the link's requests for them, at most `TELEMETRY_WALL_HZ`."""
+    cap_hz = TELEMETRY_WALL_HZ / config.clock.spec.scale
+    sitl, link = config.sitl, config.link
+    sitl = dataclasses.replace(
+        sitl,
+        position_rate_hz=min(sitl.position_rate_hz, cap_hz),
+        attitude_rate_hz=min(sitl.attitude_rate_hz, cap_hz),
+        gps_rate_hz=min(sitl.gps_rate_hz, cap_hz),
+        hud_rate_hz=min(sitl.hud_rate_hz, cap_hz),
+    )
+    link = dataclasses.replace(link, position_rate_hz=min(link.position_rate_hz, cap_hz))
+    return dataclasses.replace(config, sitl=sitl, link=link)
+
+
 class SitlProcess:
     """`async with SitlProcess(config, port)`: a `missiond sitl` child sending MAVLink to `port`.
 

@@ -9,7 +9,9 @@ from typing import Any, Literal
 Phase = Literal[
     "starting", "surveying", "mapping", "paused", "overridden", "finishing", "done", "stopped", "failed"
 ]
-"""`stopped`: ended early by a signal, saved and resumable (`--resume`); `failed`: a fault, also saved."""
+"""`done`: ended by time, budget or an abort with every accepted sample learned; `stopped`: ended by a
+signal, or by time or budget with samples the drain bound left unlearned (`reason` counts them), saved and
+resumable (`--resume` learns the rest); `failed`: a fault, also saved."""
 
 FINAL_PHASES = ("done", "stopped", "failed")
 
@@ -43,6 +45,8 @@ class MissionStatus:
     gp_last_update_s: float = math.nan
     gp_last_update_seconds: float = math.nan
     inducing_points: int = 0
+    inducing_cap: int = 0
+    """The most inducing points the worker keeps: `gp.max_inducing`, capped so an update fits in a period."""
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     worker_pid: int = 0
     worker_restarts: int = 0
@@ -65,7 +69,7 @@ class MissionStatus:
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
     reason: str = ""
-    """Why the mission failed, if it did."""
+    """Why the mission failed, or why it stopped unfinished."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN becomes null."""

@@ -46,6 +46,8 @@ logger = logging.getLogger(__name__)
 MAX_DATAGRAMS_PER_READ = 256
 MAX_LAG_S = 2.0
 """Behind the clock by more than this (a stalled loop), the SITL skips ahead instead of catching up."""
+MAX_LAG_WALL_S = 1.0
+"""On a scaled clock the bound is this many wall seconds (of sim time at the clock's rate), if longer."""
 MISSION_RETRY_S = 1.0
 MISSION_MAX_RETRIES = 5
 
@@ -230,13 +232,20 @@ class SitlServer:
         # The sleep is awaited in this task, not wrapped in another, so on a lockstep clock it is
         # registered before anyone can see this step's telemetry and advance the clock again.
         offset_s = clock.now_s() - self.sim.time_s
+        # A fast clock turns a short stall of this process into many sim seconds (40 ms is 2 s at 50x):
+        # those are caught up, and only a stall of MAX_LAG_WALL_S is skipped (the boat would jump).
+        max_lag_s = max(MAX_LAG_S, MAX_LAG_WALL_S * float(getattr(clock, "scale", 1.0)))
         while True:
             lag_s = clock.now_s() - offset_s - self.sim.time_s
-            if lag_s > MAX_LAG_S:
+            if lag_s > max_lag_s:
                 logger.warning("SITL %.1f s behind the clock: skipping ahead", lag_s)
                 offset_s += lag_s - self.sim.dt_s
                 lag_s = self.sim.dt_s
-            self.advance_steps(math.floor(lag_s / self.sim.dt_s + 1e-6))
+            steps = math.floor(lag_s / self.sim.dt_s + 1e-6)
+            if steps == 0:
+                self.advance_steps(0)
+            for _ in range(steps):  # one at a time: in a catch-up each reading still follows its own fix
+                self.advance_steps(1)
             await clock.sleep(self.sim.dt_s)
 
     def advance(self, duration_s: float) -> None:

@@ -162,3 +162,34 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
     assert total == summary["samples_accepted"]
     assert _meta(state, "state") == "done"
     assert all(balanced(s) for s in resumed.statuses)
+
+
+async def test_a_backlog_the_drain_bound_leaves_is_stopped_not_done_and_resume_learns_it(
+    tmp_path: Path,
+) -> None:
+    """Over by time with samples unlearned when the drain bound ends: `stopped` (exit 3), the backlog named,
+    resumable; `--resume` drives no further, takes no new sample, learns them all, and is `done`."""
+    state = tmp_path / "state"
+    async with daemon(state, mission__duration_s=60.0, mission__drain_timeout_s=0.0) as (run, _):
+        code = await run.wait(timeout_s=120)
+    assert code == 3, run.log_tail()
+    over = json.loads((state / "status.json").read_text())
+    backlog = over["samples_accepted"] - over["samples_used"]
+    assert over["phase"] == "stopped"
+    assert backlog > 0
+    assert f"{backlog} accepted samples not learned" in over["reason"]
+    assert "--resume" in over["reason"]
+    assert _meta(state, "state") == "running"
+
+    async with daemon(state, "--resume", mission__duration_s=60.0) as (resumed, _):
+        code = await resumed.wait(timeout_s=120)
+    assert code == 0, resumed.log_tail()
+    done = json.loads((state / "status.json").read_text())
+    assert done["phase"] == "done"
+    assert done["reason"] == ""
+    assert done["samples_used"] == done["samples_accepted"] == over["samples_accepted"]
+    assert done["travelled_m"] == pytest.approx(over["travelled_m"], abs=0.5)
+    with _database(state) as db:
+        unlearned = db.execute("SELECT COUNT(*) FROM samples WHERE batch_id IS NULL").fetchone()[0]
+    assert unlearned == 0
+    assert _meta(state, "state") == "done"

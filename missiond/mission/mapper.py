@@ -176,15 +176,12 @@ class Mapper:
 
     async def _batches(self) -> None:
         # Paced by deadlines, not by sleeps between them: the commit each period awaits never pushes the
-        # next one later (at 50x, 30 ms a period lost one batch in six). Behind by more than a period
-        # (a stalled loop), the schedule restarts from now instead of bursting tiny batches.
+        # next one later (at 50x, 30 ms a period lost one batch in six); a late period is caught up.
         period_s = self.config.gp.update_period_s
         due_s = self.clock.now_s() + period_s
         while True:
             await self.clock.sleep(due_s - self.clock.now_s())
             due_s += period_s
-            if due_s <= self.clock.now_s():
-                due_s = self.clock.now_s() + period_s
             await self.flush()
             batch = self._take_batch()
             if batch is not None:

@@ -45,7 +45,7 @@ from missiond.mission.mapquery import MapServer
 from missiond.mission.replanner import Replanner
 from missiond.mission.reporter import Reporter
 from missiond.mission.samples import Sample, SampleLedger, Validator
-from missiond.mission.sitl_process import SitlProcess, telemetry_at_clock
+from missiond.mission.sitl_process import SitlProcess, sitl_at_clock
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
 from missiond.mission.virtual_sensor import build_virtual_sensor
@@ -258,7 +258,7 @@ class MissionRunner:
         """Start the SITL (when simulated) and connect the autopilot link."""
         link_options = self.config.link
         if self.config.mission.vehicle == "sitl":
-            simulated = telemetry_at_clock(self.config)
+            simulated = sitl_at_clock(self.config)
             port = free_udp_port()
             start = self.workspace.nearest_free_point(
                 (self.config.sitl.start_x_m, self.config.sitl.start_y_m)

@@ -56,11 +56,20 @@ TELEMETRY_WALL_HZ = 250.0
 """The most a telemetry stream of the simulated boat sends per wall second. On a fast clock each stream
 multiplies by the scale (10 Hz at 50x is 500 a wall second), and the daemon's loop parses every frame in
 Python: at 50x the streams are thinned to 5 Hz of mission time. The sensor's readings are never thinned."""
+GUIDED_TIMEOUT_WALL_S = 0.5
+"""The least wall time the simulated boat waits for a guided target before it stops. Rover's 3 s is
+mission time, 60 ms of wall time at 50x: a scheduling hiccup of the daemon (on a boat, nothing) would
+stop the boat (70 times in a 2000 s Swan mission at 50x). A daemon that dies still stops it."""
 
 
-def telemetry_at_clock(config: MissionConfig) -> MissionConfig:
-    """The config with the SITL's streams, and the link's requests for them, at most `TELEMETRY_WALL_HZ`."""
-    cap_hz = TELEMETRY_WALL_HZ / config.clock.spec.scale
+def sitl_at_clock(config: MissionConfig) -> MissionConfig:
+    """The config a simulated boat on a fast clock runs with.
+
+    Its streams, and the link's requests for them, at most `TELEMETRY_WALL_HZ`; its guided timeout at
+    least `GUIDED_TIMEOUT_WALL_S` of wall time (at most 60 s, the option's range).
+    """
+    scale = config.clock.spec.scale
+    cap_hz = TELEMETRY_WALL_HZ / scale
     sitl, link = config.sitl, config.link
     sitl = dataclasses.replace(
         sitl,
@@ -68,6 +77,7 @@ def telemetry_at_clock(config: MissionConfig) -> MissionConfig:
         attitude_rate_hz=min(sitl.attitude_rate_hz, cap_hz),
         gps_rate_hz=min(sitl.gps_rate_hz, cap_hz),
         hud_rate_hz=min(sitl.hud_rate_hz, cap_hz),
+        guided_timeout_s=min(60.0, max(sitl.guided_timeout_s, GUIDED_TIMEOUT_WALL_S * scale)),
     )
     link = dataclasses.replace(link, position_rate_hz=min(link.position_rate_hz, cap_hz))
     return dataclasses.replace(config, sitl=sitl, link=link)

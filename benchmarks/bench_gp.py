@@ -4,16 +4,20 @@ A boat runs at 1 m/s through random waypoints in a 500 m x 500 m window of
 ``../shared/data/swan-sc2010/melville-1km-2m.npz``, sampling the depth at 5 Hz with 0.05 m noise, and
 the map is updated every 10 s (50 samples) up to 10,000 samples. For StreamingSGP (ratio 0.15 and
 tolerance mode), ExactGP and SVGP it prints the per-update wall time at n = 1k, 2.5k, 5k and 10k, the
-total, the final RMSE on a 100 x 100 grid and the peak RSS (each model in a fresh ``spawn`` process:
-torch allocations are invisible to tracemalloc). It then times, at m = 1500: one StreamingSGP update
-with learning at n = 10k, one bound evaluation with gradient, one fixed-hyperparameter update, one
-GPyTorch SGPR training iteration at n = 10k (float64, same inducing inputs) and the floor (one
-m x m Cholesky plus the triangular solves of an update), and checks its goals.
+total, and on a 100 x 100 grid the final RMSE, the share of cells whose true depth lies in the 95 %
+interval of the latent posterior ("cover") and the mean negative log predictive density of the true depth
+("NLPD"), then the learning steps per update with their stop reasons and the peak RSS (each model in a
+fresh ``spawn`` process: torch allocations are invisible to tracemalloc). It then times, at m = 1500:
+one StreamingSGP update with learning at n = 10k, one bound evaluation with gradient, one
+fixed-hyperparameter update, one GPyTorch SGPR training iteration at n = 10k (float64, same inducing
+inputs) and the floor (one m x m Cholesky plus the triangular solves of an update), and checks its goals.
 
-Every model takes the same number of hyperparameter steps per learning update (``--steps``). ExactGP
-cannot relearn at every update within the time budget (O(n^3) per step): it relearns at every update
-up to n = 2,500 and then at n = 5,000 and 10,000 only, storing the batches in between; its "total"
-is therefore a lower bound of the every-update cost.
+StreamingSGP and SVGP learn with the mapping engine's default options (StreamingSGP: L-BFGS until the
+bound converges; SVGP: a fixed number of Adam steps on minibatches). ExactGP cannot relearn to
+convergence at every update within the time budget (O(n^3) per step): it takes at most 10 L-BFGS
+steps per relearning and relearns at every update up to n = 2,500, then at n = 5,000 and 10,000 only,
+storing the batches in between; its "total" is therefore a lower bound of the every-update cost. The
+m = 1500 timings take 10 learning steps on every model, so that they compare the same work.
 
 Run: ``.venv/bin/python benchmarks/bench_gp.py`` (about 15 minutes on 2 cores), ``--quick`` for a
 smoke run. Contains data from Department of Transport WA (Swan-Canning Multibeam Survey SC2010),
@@ -86,6 +90,8 @@ class Result:
     update_s: dict[int, float] = field(default_factory=dict)
     total_s: float = 0.0
     rmse_m: float = float("nan")
+    coverage: float = float("nan")
+    nlpd: float = float("nan")
     m_final: int = 0
     peak_rss_mb: float = 0.0
     base_rss_mb: float = 0.0
@@ -150,15 +156,17 @@ def run_model(name: str, cfg: Config) -> Result:
     res = Result(name)
     gp: StreamingSGP | ExactGP | SVGP
     if name == "StreamingSGP ratio":
-        gp = StreamingSGP(StreamingSGPOptions(steps_per_update=cfg.steps), seed=0)
+        gp = StreamingSGP(StreamingSGPOptions(), seed=0)
     elif name == "StreamingSGP tolerance":
-        gp = StreamingSGP(StreamingSGPOptions(inducing_tolerance=1e-3, steps_per_update=cfg.steps), seed=0)
+        gp = StreamingSGP(StreamingSGPOptions(inducing_tolerance=1e-3), seed=0)
     elif name == "ExactGP":
         gp = ExactGP(ExactGPOptions(steps_per_update=cfg.steps), seed=0)
     else:
-        gp = SVGP(SVGPOptions(steps_per_update=2 * cfg.steps, minibatch_size=256), seed=0)
+        gp = SVGP(SVGPOptions(), seed=0)
     res.base_rss_mb = rss_mb()
     per_batch = int(RATE_HZ * BATCH_S)
+    steps: list[int] = []
+    stops: dict[str, int] = {}
     t0 = time.perf_counter()
     for i in range(0, cfg.n_total, per_batch):
         n_after = min(i + per_batch, cfg.n_total)
@@ -166,17 +174,30 @@ def run_model(name: str, cfg: Config) -> Result:
         if isinstance(gp, ExactGP):
             learn = n_after <= cfg.checkpoints[1] or n_after in cfg.checkpoints
         rep = gp.update(x[i:n_after], y[i:n_after], learn=learn)
+        if rep.learning_stop_reason != "off":
+            steps.append(rep.steps)
+            stops[rep.learning_stop_reason] = stops.get(rep.learning_stop_reason, 0) + 1
         if n_after in cfg.checkpoints:
             res.update_s[n_after] = rep.seconds
             res.extra[f"m@{n_after}"] = rep.m_inducing
         res.m_final = rep.m_inducing
     res.total_s = time.perf_counter() - t0
-    mean, _ = gp.predict(grid)
-    res.rmse_m = float(np.sqrt(np.mean((mean - truth) ** 2)))
+    res.rmse_m, res.coverage, res.nlpd = grid_scores(*gp.predict(grid), truth)
+    res.extra["mean_steps"] = float(np.mean(steps)) if steps else 0.0
+    res.extra["stops"] = stops
     res.extra["hyperparameters"] = gp.hyperparameters
     res.extra["stopped_early"] = rep.inducing_stopped_early
     res.peak_rss_mb = rss_mb()
     return res
+
+
+def grid_scores(mean: FloatArray, var: FloatArray, truth: FloatArray) -> tuple[float, float, float]:
+    """RMSE, 95 % coverage and mean negative log predictive density of the truth (latent posterior)."""
+    var = np.maximum(var, 1e-12)
+    err = truth - mean
+    coverage = float(np.mean(np.abs(err) <= 1.959964 * np.sqrt(var)))
+    nlpd = float(np.mean(0.5 * np.log(2.0 * np.pi * var) + 0.5 * err**2 / var))
+    return float(np.sqrt(np.mean(err**2))), coverage, nlpd
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -346,14 +367,16 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
         print(f"  done {name}: {r.total_s:.1f} s", file=sys.stderr, flush=True)
     cols = "".join(f"{'upd@' + str(c):>10}" for c in cfg.checkpoints)
-    print(f"{'model':<24}{'m':>6}{cols}{'total s':>10}{'RMSE m':>9}{'peak MB':>9}{'base MB':>9}")
+    print(f"{'model':<24}{'m':>6}{cols}{'total s':>10}{'RMSE m':>9}{'cover':>7}{'NLPD':>7}"
+          f"{'peak MB':>9}{'base MB':>9}")  # fmt: skip
     for r in results:
         ups = "".join(f"{r.update_s.get(c, float('nan')):>10.3f}" for c in cfg.checkpoints)
-        print(f"{r.name:<24}{r.m_final:>6}{ups}{r.total_s:>10.1f}{r.rmse_m:>9.3f}{r.peak_rss_mb:>9.0f}"
-              f"{r.base_rss_mb:>9.0f}")  # fmt: skip
+        print(f"{r.name:<24}{r.m_final:>6}{ups}{r.total_s:>10.1f}{r.rmse_m:>9.3f}{r.coverage:>7.2f}"
+              f"{r.nlpd:>7.2f}{r.peak_rss_mb:>9.0f}{r.base_rss_mb:>9.0f}")  # fmt: skip
     for r in results:
         ms = ", ".join(f"{k}={v}" for k, v in r.extra.items() if k.startswith("m@"))
-        print(f"  {r.name}: {ms}; stopped early at the end: {r.extra.get('stopped_early')}; "
+        print(f"  {r.name}: {ms}; steps per learning update {r.extra['mean_steps']:.1f}, "
+              f"stops {r.extra['stops']}; stopped early at the end: {r.extra.get('stopped_early')}; "
               f"{r.extra.get('hyperparameters')}")  # fmt: skip
     micro = _call(run_micro, cfg)
     e = micro.extra

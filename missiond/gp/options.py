@@ -142,9 +142,19 @@ class StreamingSGPOptions(InducingOptions):
     (:func:`~missiond.gp.bound.prefix_bound_value`): about half the time per step at m = 1500, but it
     forms K + B/s^2 + K M K, whose conditioning is the product of K's and D's, so near convergence
     (long lengthscales, dense tracks) its factorisation needs jitter that perturbs the bound.
+
+    ``warmup_samples``: while learning, the first samples are kept raw and every update refits the
+    model on all of them from two starts (the last hyperparameters, and fresh ones from all the samples'
+    statistics), keeping the higher bound. A first batch is a few metres of straight track: learned on
+    alone it can say "all noise" (outputscale at its floor), and a streamed summary taken there has
+    forgotten the data for good. Refitting until the track has some extent lets the data pull the
+    hyperparameters back; the raw samples are then dropped and streaming starts.
     """
 
     fast_gradient: bool = option(False, doc="learning steps through the hand-written gradient")
+    warmup_samples: int = option(
+        1000, 0, 20000, doc="learning: refit on all samples kept raw until this many, then stream"
+    )
 
 
 @dataclass(frozen=True)
@@ -191,6 +201,9 @@ class MapperOptions(InducingOptions):
     )
     learn_hyperparameters: bool = option(True, doc="learn kernel and noise on every batch")
     minibatch_size: int = option(256, 1, 100000, doc="SVGP only: samples per step")
+    warmup_samples: int = option(
+        1000, 0, 20000, doc="StreamingSGP only: samples refitted together before streaming starts"
+    )
     seed: int = option(0, doc="seed of the regressor's generator (SVGP minibatches)")
 
     def __post_init__(self) -> None:

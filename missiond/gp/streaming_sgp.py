@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import time
 from typing import Any
 
 import numpy as np
@@ -11,9 +13,11 @@ import torch
 
 from missiond.gp import state as state_io
 from missiond.gp._base import (
+    BatchStart,
     MeanShift,
     RegressorBase,
     inducing_target,
+    initial_hyperparameters,
     numpy_kernel,
     prior_prediction,
 )
@@ -93,6 +97,9 @@ class StreamingSGP(RegressorBase):
         self._mean_q = 0.0  # sum of 1 / s2
         self._n_seen = 0
         self._n_updates = 0
+        # the samples kept raw while warming up (see StreamingSGPOptions.warmup_samples)
+        self._warm_x: FloatArray | None = None
+        self._warm_y: FloatArray | None = None
 
     # -- public figures -------------------------------------------------------------------------
     @property
@@ -115,6 +122,51 @@ class StreamingSGP(RegressorBase):
         the model is then exactly as it was before the call.
         """
         start = self._start(x, y, learn)
+        if self._warming_up():
+            return self._warmup_update(start)
+        return self._stream_update(start)
+
+    def _warming_up(self) -> bool:
+        """True while every update so far refitted the raw samples and there are fewer than the warm-up."""
+        o = self.options
+        if not self.learn_hyperparameters or o.warmup_samples == 0 or o.steps_per_update == 0:
+            return False
+        return self._n_seen < o.warmup_samples and (self._n_seen == 0 or self._warm_x is not None)
+
+    def _warmup_update(self, start: BatchStart) -> UpdateReport:
+        """Refit on every sample so far from the last and from fresh hyperparameters; keep the best bound."""
+        xs, ys = start.x, start.y
+        if self._warm_x is not None and self._warm_y is not None:
+            xs, ys = np.concatenate([self._warm_x, xs]), np.concatenate([self._warm_y, ys])
+        starts = [] if self._hyper is None else [self._hyper]
+        if start.learn or not starts:
+            fresh = initial_hyperparameters(ys, self.options)
+            if self._hyper is not None and not self.options.learn_mean:  # a fixed mean stays fixed
+                fresh = dataclasses.replace(fresh, mean=self._hyper.mean)
+            starts.append(fresh)
+        o = self.options
+        if o.max_learning_s is not None:  # the two fits share one update's learning budget
+            o = dataclasses.replace(o, max_learning_s=o.max_learning_s / len(starts))
+        best: tuple[StreamingSGP, UpdateReport] | None = None
+        for h0 in starts:
+            fit = StreamingSGP(o, hyperparameters=h0, inducing_points=self._fixed_z, seed=self.seed)
+            rep = fit._stream_update(fit._start(xs, ys, start.learn))
+            if best is None or (rep.bound or -math.inf) > (best[1].bound or -math.inf):
+                best = (fit, rep)
+        assert best is not None
+        fit, rep = best
+        self._post, self._hyper, self._origin = fit._post, fit._hyper, fit._origin
+        self._mean_dir, self._mean_r, self._mean_q = fit._mean_dir, fit._mean_r, fit._mean_q
+        self._n_seen = fit._n_seen
+        self._n_updates += 1
+        keep = self._n_seen < self.options.warmup_samples
+        self._warm_x, self._warm_y = (xs, ys) if keep else (None, None)
+        return dataclasses.replace(
+            rep, n_batch=start.x.shape[0], seconds=time.perf_counter() - start.t0, path="warmup"
+        )
+
+    def _stream_update(self, start: BatchStart) -> UpdateReport:
+        """One streaming step of the batch in ``start`` (the class docstring's three steps)."""
         o = self.options
         h, origin = start.hyper, start.origin
         n_seen = self._n_seen + start.x.shape[0]
@@ -249,6 +301,8 @@ class StreamingSGP(RegressorBase):
             arrays["g"] = to_numpy(self._post.g)
         if self._mean_dir is not None:
             arrays["mean_dir"] = to_numpy(self._mean_dir)
+        if self._warm_x is not None and self._warm_y is not None:
+            arrays["warm_x"], arrays["warm_y"] = self._warm_x, self._warm_y
         return state_io.pack(type(self).__name__, header, arrays)
 
     @classmethod
@@ -261,6 +315,8 @@ class StreamingSGP(RegressorBase):
         gp._mean_r, gp._mean_q = float(head["mean_r"]), float(head["mean_q"])
         if "mean_dir" in arrays:
             gp._mean_dir = to_tensor(arrays["mean_dir"])
+        if "warm_x" in arrays:
+            gp._warm_x, gp._warm_y = arrays["warm_x"], arrays["warm_y"]
         if head["origin"] is not None:
             gp._origin = np.asarray(head["origin"], dtype=np.float64)
         if "z" in arrays:

@@ -198,8 +198,11 @@ def test_summary_is_frozen_after_learning_the_batch() -> None:
     """After a learned update the posterior is the bound at the learned values with the previous summary."""
     x = random_points(300, seed=11)
     y = synthetic_field(x) + 0.05 * np.random.default_rng(0).standard_normal(300)
-    # the mean fixed and the RBF kernel: the reference below is online_bound at those
-    gp = StreamingSGP(StreamingSGPOptions(steps_per_update=5, learn_mean=False, kernel="rbf"), seed=0)
+    # the mean fixed and the RBF kernel: the reference below is online_bound at those; no warm-up, so
+    # that the second update streams
+    gp = StreamingSGP(
+        StreamingSGPOptions(steps_per_update=5, learn_mean=False, kernel="rbf", warmup_samples=0), seed=0
+    )
     gp.update(x[:150], y[:150])
     before = StreamingSGP.from_state_bytes(gp.state_bytes())
     gp.update(x[150:], y[150:])

@@ -47,7 +47,7 @@ def test_updates_are_deterministic(cls: type[Any]) -> None:
 
 def test_report_figures_for_streaming_sgp() -> None:
     """The report carries sizes, steps, the bound and the inducing stop reason."""
-    gp = StreamingSGP(StreamingSGPOptions(steps_per_update=4, inducing_ratio=0.2), seed=0)
+    gp = StreamingSGP(StreamingSGPOptions(steps_per_update=4, inducing_ratio=0.2, warmup_samples=0), seed=0)
     x = random_points(100, seed=3)
     rep = gp.update(x, synthetic_field(x))
     assert (rep.n_batch, rep.n_seen, rep.m_inducing, rep.steps) == (100, 100, 20, 4)

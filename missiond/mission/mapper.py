@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from multiprocessing.process import BaseProcess
 
 import numpy as np
+from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
@@ -66,6 +67,11 @@ class Belief:
     state: bytes
     version: int
 
+    def predict(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The model's predictive mean and variance (a planner's belief; a `ProcessPlanner` sends `state`)."""
+        mean, var = self.model.predict(xs)
+        return np.asarray(mean), np.asarray(var)
+
 
 class Mapper:
     """Feeds the GP worker and keeps the newest belief; `belief` is None before the first update."""
@@ -98,6 +104,7 @@ class Mapper:
         self._last_reply_wall = time.monotonic()
         self._sent_wall: dict[int, float] = {}
         self._flushing = asyncio.Lock()
+        self._committing: asyncio.Future[int] | None = None
         self._writing: asyncio.Future[None] | None = None
         self._saved_through = max(0, ledger.next_sample_id - 1)  # on resume: every pending one is saved
         self.ready = asyncio.Event()
@@ -143,10 +150,22 @@ class Mapper:
     async def flush(self) -> None:
         """Commit the accepted samples (a group commit; one at a time, in id order)."""
         async with self._flushing:
+            if self._committing is not None and not self._committing.done():
+                await asyncio.shield(self._committing)  # one a cancelled caller left running
             unsaved = self.ledger.take_unsaved()
             if unsaved:
-                await asyncio.to_thread(self.store.add_samples, unsaved)
-                self._saved_through = unsaved[-1].sample_id
+                # Shielded, and counted as saved when the write ends, not when this caller resumes: a
+                # caller cancelled meanwhile (ingest, at shutdown) left samples in the database that no
+                # batch would ever take (the final status said so: 24 samples never learned).
+                last_id = unsaved[-1].sample_id
+                commit = asyncio.ensure_future(asyncio.to_thread(self.store.add_samples, unsaved))
+                commit.add_done_callback(lambda done: self._saved(done, last_id))
+                self._committing = commit
+                await asyncio.shield(commit)
+
+    def _saved(self, commit: asyncio.Future[int], last_id: int) -> None:
+        if not commit.cancelled() and commit.exception() is None:
+            self._saved_through = max(self._saved_through, last_id)
 
     def _take_batch(self) -> Batch | None:
         return self.ledger.take_batch(through_id=self._saved_through)

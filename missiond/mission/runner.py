@@ -42,6 +42,7 @@ from missiond.mission.ingest import Ingest
 from missiond.mission.lag import LagMonitor
 from missiond.mission.mapper import Belief, Mapper, map_npz
 from missiond.mission.mapquery import MapServer
+from missiond.mission.planner_process import ProcessPlanner
 from missiond.mission.replanner import Replanner
 from missiond.mission.reporter import Reporter
 from missiond.mission.samples import Sample, SampleLedger, Validator
@@ -220,6 +221,8 @@ class MissionRunner:
         return BACKLOG_EXIT_CODE
 
     def _fail(self, exc: BaseException) -> None:
+        while isinstance(exc, BaseExceptionGroup):  # a component's TaskGroup: the error itself, not the group
+            exc = exc.exceptions[0]
         self.status.phase = "failed"
         self.status.reason = str(exc) or type(exc).__name__
         logger.error("mission failed: %s", self.status.reason)
@@ -245,9 +248,13 @@ class MissionRunner:
             )
             await mapper.restore()
             await mapper.start_worker()  # early: it imports torch while the link and the survey start
+            planner = ProcessPlanner(self.config)
+            stack.callback(planner.close)
+            warming = asyncio.ensure_future(asyncio.to_thread(planner.warm_up))  # in parallel, too
             ingest = self._ingest = self._make_ingest(bus)
             reporter = self._make_reporter(bus, mapper, link, follower, report)
-            replanner = self._make_replanner(follower, mapper, report, reporter)
+            replanner = self._make_replanner(planner, follower, mapper, report, reporter)
+            await warming
             mapper.on_update = lambda belief: self._on_update(belief, report, reporter)
             desk = self._commands(follower)
             reporter.serve(desk.answer if self.config.zenoh.allow_commands else None)
@@ -382,7 +389,12 @@ class MissionRunner:
         )
 
     def _make_replanner(
-        self, follower: PathFollower, mapper: Mapper, report: GcsReport, reporter: Reporter
+        self,
+        planner: ProcessPlanner,
+        follower: PathFollower,
+        mapper: Mapper,
+        report: GcsReport,
+        reporter: Reporter,
     ) -> Replanner:
         def on_route(route: Route, whole: NDArray[np.float64]) -> None:
             report.route([(float(x), float(y)) for x, y in whole])
@@ -398,11 +410,11 @@ class MissionRunner:
             self.survey.planned(self.epoch_s + self.clock.now_s(), route.waypoints, info)
 
         return Replanner(
-            self.planner,
+            planner,  # its own process: RRT* never holds this process's GIL
             follower,
             self.clock,
             self.status,
-            belief=lambda: mapper.belief.model if mapper.belief is not None else None,
+            belief=lambda: mapper.belief,
             replan_at_fraction=self.config.planner.replan_at_fraction,
             budget_m=self.config.mission.budget_m,
             on_route=on_route,

@@ -1,0 +1,108 @@
+"""The replanner's planner in a process of its own (spawn context), so it never holds the daemon's GIL.
+
+RRT* is pure Python between its predictions: in a thread of the daemon it takes the GIL from the event
+loop, and the loop, which parses every MAVLink frame, waits a switch interval (5 ms) at each turn. Here
+the daemon's thread only waits on a pipe. The process builds the same workspace and planner from the
+mission's config once, and restores each posterior from its `state_bytes()` once (by version), so its
+plans are those the planner would make in the daemon (its seeded generator lives there, plan after plan).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import logging
+import multiprocessing
+import os
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.config import MissionConfig
+from missiond.planning import PlanInfo, PlanningError, Route
+from missiond.planning.protocol import Belief
+
+logger = logging.getLogger(__name__)
+
+_state: dict[str, Any] = {}
+"""The process's planner and newest restored model: (version, model)."""
+
+
+def _init(config: MissionConfig, parent_pid: int) -> None:
+    from missiond.sitl.command import die_with_parent
+
+    die_with_parent(parent_pid)  # a SIGKILL of the daemon leaves no planner behind
+    if os.getppid() != parent_pid:  # it died before we asked
+        os._exit(0)
+    import torch
+
+    torch.set_num_threads(1)  # it shares the cores with the daemon, the GP worker and the SITL
+    from missiond.mission.builders import build_field, build_planner, build_workspace
+    from missiond.mission.world import build_frame
+
+    frame = build_frame(config)
+    workspace = build_workspace(config, build_field(config.field, frame), frame)
+    _state["planner"] = build_planner(config.planner, workspace)
+    _state["model"] = (-1, None)
+
+
+def _ready() -> bool:
+    return "planner" in _state
+
+
+def _plan(
+    start: NDArray[np.float64], version: int, state: bytes, budget_m: float
+) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    from missiond.gp import load_state
+
+    if _state["model"][0] != version:
+        _state["model"] = (version, load_state(state))
+    route: Route = _state["planner"].plan(start, _state["model"][1], budget_m)
+    # A route's info holds a read-only mapping, which does not pickle: its fields cross as a dict.
+    info = {f.name: getattr(route.info, f.name) for f in dataclasses.fields(route.info)}
+    info["timings_s"] = dict(route.info.timings_s)
+    return np.asarray(route.waypoints), info
+
+
+class ProcessPlanner:
+    """`plan(start, belief, budget_m)` in the planner process; `belief` must carry `state` and `version`.
+
+    Blocking (the replanner calls it in a thread, which waits without the GIL). A process that died is
+    a failed plan (`PlanningError`) and is started again for the next one.
+    """
+
+    def __init__(self, config: MissionConfig) -> None:
+        self.config = config
+        self._pool = self._start()
+
+    def _start(self) -> concurrent.futures.ProcessPoolExecutor:
+        context = multiprocessing.get_context("spawn")  # never fork a process that has zenoh open
+        initargs = (self.config, os.getpid())
+        return concurrent.futures.ProcessPoolExecutor(1, context, initializer=_init, initargs=initargs)
+
+    def warm_up(self) -> bool:
+        """Start the process and build its planner now (imports, the raster), not at the first replan."""
+        return bool(self._pool.submit(_ready).result())
+
+    def plan(self, start: Any, belief: Belief, budget_m: float) -> Route:
+        """A route from `start` on `belief` (a `mapper.Belief`), planned in the process."""
+        state, version = getattr(belief, "state", None), getattr(belief, "version", None)
+        if not isinstance(state, bytes) or not isinstance(version, int):
+            raise TypeError("ProcessPlanner plans on a mapper.Belief (it sends the posterior's bytes)")
+        point = np.asarray(start, dtype=np.float64)
+        try:
+            waypoints, info = self._pool.submit(_plan, point, version, state, budget_m).result()
+        except BrokenProcessPool as exc:
+            logger.warning("the planner process died: starting it again")
+            self._pool = self._start()
+            raise PlanningError("the planner process died") from exc
+        return Route(waypoints, PlanInfo(**info))
+
+    def reset(self) -> None:
+        """Not used by the replanner; a fresh process would forget the planner's state."""
+
+    def close(self) -> None:
+        """Stop the process (a plan in flight is cancelled)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)

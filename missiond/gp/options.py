@@ -201,6 +201,9 @@ class MapperOptions(InducingOptions):
     )
     learn_hyperparameters: bool = option(True, doc="learn kernel and noise on every batch")
     minibatch_size: int = option(256, 1, 100000, doc="SVGP only: samples per step")
+    svgp_steps_per_update: int = option(
+        20, 0, 10000, doc="SVGP only: Adam steps per update (it has no convergence stop)"
+    )
     warmup_samples: int = option(
         1000, 0, 20000, doc="StreamingSGP only: samples refitted together before streaming starts"
     )
@@ -237,7 +240,8 @@ class MapperOptions(InducingOptions):
         }[self.model]
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(cls) if hasattr(self, f.name)}
         values["max_learning_s"] = self._capped_s(time_scale)
-        if cls is SVGPOptions:
+        if cls is SVGPOptions:  # a fixed number of noisy minibatch steps, not a cap on converging ones
+            values["steps_per_update"] = self.svgp_steps_per_update
             values.update(optimizer="adam", inducing_tolerance=None, convergence_rtol=0.0, gradient_tol=0.0)
             values["learn_mean"] = False
         return cls(**values)

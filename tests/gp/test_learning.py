@@ -141,3 +141,8 @@ def test_mapper_options_give_the_regressor_its_budget() -> None:
     svgp = dataclasses.replace(mapper, model="svgp").regressor_options()
     assert isinstance(svgp, SVGPOptions)
     assert svgp.optimizer == "adam"
+    # SVGP takes a fixed number of minibatch steps (no convergence stop): its own count, not the cap of
+    # the converging optimisers
+    assert svgp.steps_per_update == mapper.svgp_steps_per_update == 20
+    assert svgp.convergence_rtol == 0.0
+    assert regressor.warmup_samples == mapper.warmup_samples

@@ -29,7 +29,10 @@ logger = logging.getLogger(__name__)
 POLL_S = 0.5
 """Mission seconds between two looks at the boat's progress."""
 DEADLINE_POLL_S = 0.2
-LEAD_FACTOR = 2.0
+LEAD_FACTOR = 3.0
+"""Replan while the route left lasts this many times the slowest recent plan: at 50x a 60 m route is
+1.2 wall seconds and one plan in a few takes twice the usual 0.4 s (a new posterior to restore, a core
+shared with the worker); at 2x one such plan in 200 still let the boat reach the route's end."""
 
 
 def replan_due(

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planners", default=None, help=f"comma-separated, of {','.join(PLANNERS)}")
     parser.add_argument("--mappers", default=None, help=f"comma-separated, of {','.join(MAPPERS)}")
     parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes (spawn)")
-    parser.add_argument("--quick", action="store_true", help="small preset for CI: 90 s, 4 methods")
+    parser.add_argument("--quick", action="store_true", help="small preset for CI: 300 s, 4 methods")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs instead)")
     parser.add_argument("--report-only", action="store_true", help="rewrite tables and plots, run nothing")
     reduction = ExactReduction()

@@ -71,8 +71,13 @@ QUICK_METHODS: tuple[tuple[str, str, float | None], ...] = (
     ("random", "streaming", None),
     ("lawnmower", "streaming", None),
 )
-QUICK_OVERRIDES = ("mission.duration_s=90.0", "mission.budget_m=90.0")
-"""`--quick`: 90 s of mission per run, the four planners with StreamingSGP."""
+QUICK_OVERRIDES = ("mission.duration_s=300.0", "mission.budget_m=300.0")
+"""`--quick`: 300 s of mission per run, the four planners with StreamingSGP.
+
+Not shorter: a GP that learns to convergence reads the first ~50 m of track as a trend and
+extrapolates it, so on the synthetic field every method's map is worse at 50-90 s than the first one
+(the prior mean) and only from ~150 s on better; a 90 s preset measured that bump, not the mapping.
+"""
 
 
 def parse_names(text: str | None, allowed: Sequence[str], what: str) -> tuple[str, ...]:

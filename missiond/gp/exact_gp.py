@@ -195,7 +195,8 @@ class ExactGP(RegressorBase):
 
             def objective() -> torch.Tensor:
                 ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-                return profiled_lml(X, Y, ls, os, sd, o.jitter, o.max_jitter, o.kernel, o.learn_mean)[0]
+                lml = profiled_lml(X, Y, ls, os, sd, o.jitter, o.max_jitter, o.kernel, o.learn_mean)[0]
+                return lml + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
 
             learned = maximise(objective, [raw.raw], o, X.shape[0])
             h = raw.value()

@@ -126,6 +126,16 @@ class RawHyperparameters:
         """Noise standard deviation, differentiable."""
         return self._sd.transform(self.raw[3])
 
+    def log_prior(self, centre_m: float, sd: float | None) -> torch.Tensor:
+        """Log-normal prior density of the lengthscales around ``centre_m`` (0 without a prior).
+
+        Up to a constant. The bound is flat along the ridge where a long lengthscale and a large
+        outputscale trade off (a local slope read as a long-wave trend): with a handful of straight
+        batches, maximum likelihood wanders out along it and extrapolates that slope across the unseen
+        field. The prior picks a point on the ridge; with more data the bound outweighs it.
+        """
+        return lengthscale_log_prior(self.lengthscale(), centre_m, sd)
+
     def value(self) -> Hyperparameters:
         """Current values in physical units."""
         with torch.no_grad():
@@ -133,6 +143,14 @@ class RawHyperparameters:
             return Hyperparameters(
                 (float(ls[0]), float(ls[1])), float(self.outputscale()), float(self.noise_sd()), self.mean
             )
+
+
+def lengthscale_log_prior(lengthscale: torch.Tensor, centre_m: float, sd: float | None) -> torch.Tensor:
+    """Sum over the axes of the log-normal log density (up to a constant); 0 without a prior."""
+    if sd is None:
+        return torch.zeros((), dtype=DTYPE)
+    z = (torch.log(lengthscale) - math.log(centre_m)) / sd
+    return -0.5 * (z * z).sum()
 
 
 def tensors(h: Hyperparameters) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

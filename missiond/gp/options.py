@@ -64,6 +64,13 @@ class LearningOptions(Options):
         (1e-3, 10.0), 0.0, 1.0e3, open_low=True, doc="interval the noise standard deviation is learned in"
     )
     initial_lengthscale_m: float = option(30.0, 0.0, 1.0e5, open_low=True, doc="lengthscale before learning")
+    lengthscale_prior_sd: float | None = option(
+        None,
+        0.0,
+        10.0,
+        open_low=True,
+        doc="set: log-normal prior sd on each lengthscale, centred on the initial",
+    )
     initial_noise_fraction: float = option(
         0.1, 0.0, 1.0, open_low=True, doc="initial noise sd as a fraction of the first batch's sd"
     )

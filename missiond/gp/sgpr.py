@@ -86,7 +86,8 @@ class SGPR(RegressorBase):
 
             def objective() -> torch.Tensor:
                 ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-                return online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=o.kernel).value
+                bound = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=o.kernel).value
+                return bound + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
 
             learned = maximise(objective, [raw.raw], o, X.shape[0])
             h = raw.value()

@@ -32,7 +32,7 @@ from missiond.gp.bound import (
     prefix_bound_value,
     symmetric_from_lower,
 )
-from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
+from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, lengthscale_log_prior, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
 from missiond.gp.learning import NOT_LEARNED, maximise
 from missiond.gp.linalg import FactorisationError, tri_solve_t
@@ -151,7 +151,7 @@ class StreamingSGP(RegressorBase):
         for h0 in starts:
             fit = StreamingSGP(o, hyperparameters=h0, inducing_points=self._fixed_z, seed=self.seed)
             rep = fit._stream_update(fit._start(xs, ys, start.learn))
-            if best is None or (rep.bound or -math.inf) > (best[1].bound or -math.inf):
+            if best is None or self._map_value(rep) > self._map_value(best[1]):
                 best = (fit, rep)
         assert best is not None
         fit, rep = best
@@ -164,6 +164,14 @@ class StreamingSGP(RegressorBase):
         return dataclasses.replace(
             rep, n_batch=start.x.shape[0], seconds=time.perf_counter() - start.t0, path="warmup"
         )
+
+    def _map_value(self, rep: UpdateReport) -> float:
+        """What learning maximises, at the update's result: the bound plus the lengthscale prior."""
+        if rep.bound is None:
+            return -math.inf
+        o = self.options
+        ls = torch.tensor(rep.hyperparameters.lengthscale_m, dtype=torch.float64)
+        return rep.bound + float(lengthscale_log_prior(ls, o.initial_lengthscale_m, o.lengthscale_prior_sd))
 
     def _stream_update(self, start: BatchStart) -> UpdateReport:
         """One streaming step of the batch in ``start`` (the class docstring's three steps)."""
@@ -183,12 +191,14 @@ class StreamingSGP(RegressorBase):
 
             def objective() -> torch.Tensor:
                 ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+                prior = raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
                 if (
                     old is not None and sel.kept_prefix and o.fast_gradient
                 ):  # same value, hand-written gradient
-                    return prefix_bound_value(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), o.kernel)
+                    return prefix_bound_value(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), o.kernel) + prior
                 prefix = old is not None and sel.kept_prefix
-                return online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), prefix, o.kernel).value
+                bound = online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), prefix, o.kernel).value
+                return bound + prior
 
             learned = maximise(objective, [raw.raw], o, X.shape[0])
             h = raw.value()

@@ -120,6 +120,8 @@ class SVGP(RegressorBase):
             if not do_learn:
                 ls, os, sd = ls.detach(), os.detach(), sd.detach()
             value = self._elbo(X[idx], Y[idx], n, Z, vm, vL, ls, os, sd)
+            if do_learn:
+                value = value + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
             last = value.detach()
             return value
 

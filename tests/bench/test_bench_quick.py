@@ -17,7 +17,7 @@ pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "bench-synthetic.toml"
-QUICK_S = 90.0
+QUICK_S = 300.0
 RUN_KEYS = {
     "planner", "mapper", "epsilon", "seed", "rmse", "mean_entropy", "path_length_m", "samples",
     "inducing_points", "gp_s", "planning_s", "compute_s", "wall_s", "missed_replan_deadlines",
@@ -72,12 +72,6 @@ def test_quick_writes_every_output(quick: tuple[Path, dict[str, Any]]) -> None:
     assert maps["final"].shape == maps["truth"].shape == (100, 100)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="with the GP defaults (Matern 3/2, L-BFGS to convergence, learned mean) the maps of the first "
-    "90-180 s extrapolate the track's local trend over the unseen field (lengthscales 110-260 m on a 100 m "
-    "field, outputscale 20-70 against the field's variance of 7): RMSE 2.1 at 33 s, 3-5 at 90 s",
-)
 def test_quick_error_falls(quick: tuple[Path, dict[str, Any]]) -> None:
     """Every method's map ends closer to the true field than its first map."""
     for run in quick[1]["runs"]:

@@ -146,3 +146,27 @@ def test_mapper_options_give_the_regressor_its_budget() -> None:
     assert svgp.steps_per_update == mapper.svgp_steps_per_update == 20
     assert svgp.convergence_rtol == 0.0
     assert regressor.warmup_samples == mapper.warmup_samples
+
+
+@pytest.mark.parametrize("model", ["streaming", "exact"])
+def test_lengthscale_prior_holds_a_short_straight_track_near_the_expected_scale(model: str) -> None:
+    """40 m of straight track cannot tell a long lengthscale from a short one: the prior decides it."""
+    from missiond.gp import ExactGPOptions
+
+    x = np.stack([np.linspace(10.0, 50.0, 200), np.linspace(20.0, 35.0, 200)], axis=1)
+    y = synthetic_field(x) + 0.05 * np.random.default_rng(3).standard_normal(200)
+
+    def learned(prior_sd: float | None) -> np.ndarray:
+        common = {"initial_lengthscale_m": 30.0, "lengthscale_prior_sd": prior_sd}
+        gp = (
+            StreamingSGP(StreamingSGPOptions(**common), seed=0)  # type: ignore[arg-type]
+            if model == "streaming"
+            else ExactGP(ExactGPOptions(**common), seed=0)  # type: ignore[arg-type]
+        )
+        gp.update(x, y)
+        assert gp.hyperparameters is not None
+        return np.log(np.array(gp.hyperparameters.lengthscale_m) / 30.0)
+
+    free, held = learned(None), learned(0.1)
+    assert np.abs(held).max() < 0.35  # within 30 m x e^0.35 (42 m) and 30 m / e^0.35 (21 m)
+    assert np.abs(free).max() > 2 * np.abs(held).max()  # without it, maximum likelihood goes elsewhere

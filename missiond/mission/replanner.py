@@ -13,7 +13,7 @@ import asyncio
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +32,17 @@ DEADLINE_POLL_S = 0.2
 LEAD_FACTOR = 3.0
 """Replan while the route left lasts this many times the slowest recent plan: at 50x a 60 m route is
 1.2 wall seconds and one plan in a few takes twice the usual 0.4 s (a new posterior to restore, a core
-shared with the worker); at 2x one such plan in 200 still let the boat reach the route's end."""
+shared with the worker); with a factor of two, one such plan in 200 still let the boat reach the end."""
+MIN_LEAD_WALL_S = 1.0
+"""...and never with less than this many wall seconds of route left: a GP worker restarting (a process
+importing torch) starves the planner for most of a second on two shared cores, however fast the
+recent plans were. At 20x that is 20 m of route, on a real boat 1 m."""
+
+
+def lead_m(plan_wall_s: Sequence[float], clock_scale: float, speed_mps: float) -> float:
+    """Metres the boat drives while the next plan may still be coming, plus one poll period."""
+    wall_s = max(LEAD_FACTOR * max(plan_wall_s, default=0.0), MIN_LEAD_WALL_S)
+    return (wall_s * clock_scale + POLL_S) * speed_mps
 
 
 def replan_due(
@@ -118,11 +128,7 @@ class Replanner:
         return replan_due(progress.remaining_m, self.newest_plan_m, self.replan_at_fraction, self._lead_m())
 
     def _lead_m(self) -> float:
-        """Metres driven during the slowest of the recent plans, twice over, plus a poll period."""
-        if not self._plan_wall_s:
-            return 0.0
-        mission_s = LEAD_FACTOR * max(self._plan_wall_s) * self.clock_scale + POLL_S
-        return mission_s * self.speed_mps
+        return lead_m(self._plan_wall_s, self.clock_scale, self.speed_mps)
 
     def _watch_deadline(self, progress: FollowerProgress) -> None:
         if progress.state == "done" and not self._missed_this_route and self.budget_m > self.status.planned_m:

@@ -20,7 +20,7 @@ from missiond.mission.builders import build_regressor
 from missiond.mission.commands import CommandDesk, parse_command
 from missiond.mission.ingest import PayloadError, parse_sensor_payload
 from missiond.mission.mapquery import MapRequest, MapSelectorError, parse_selector
-from missiond.mission.replanner import replan_due, splice
+from missiond.mission.replanner import lead_m, replan_due, splice
 from missiond.mission.samples import Reading, Sample, SampleLedger, Validator
 from missiond.mission.store import MissionStore, StateDirError
 from missiond.mission.worker import (
@@ -66,6 +66,14 @@ def test_replan_comes_earlier_when_planning_is_slow() -> None:
     """A lead (metres driven while planning) larger than the fraction's margin moves the trigger up."""
     assert not replan_due(15.0, newest_plan_m=30.0, replan_at_fraction=0.7)
     assert replan_due(15.0, newest_plan_m=30.0, replan_at_fraction=0.7, lead_m=20.0)
+
+
+def test_lead_is_three_slowest_recent_plans_and_never_under_a_wall_second() -> None:
+    """At 20x and 1 m/s: plans of 0.1-0.5 wall s give 3 x 0.5 s of driving; fast plans still 1 s."""
+    assert lead_m([0.1, 0.5, 0.2], clock_scale=20.0, speed_mps=1.0) == pytest.approx(3 * 0.5 * 20 + 0.5)
+    assert lead_m([0.05, 0.1], clock_scale=20.0, speed_mps=1.0) == pytest.approx(1.0 * 20 + 0.5)
+    assert lead_m([], clock_scale=50.0, speed_mps=2.0) == pytest.approx((50.0 + 0.5) * 2.0)  # before any
+    assert lead_m([0.1], clock_scale=1.0, speed_mps=1.0) == pytest.approx(1.5)  # a real boat: 1.5 m
 
 
 # -- the ledger ------------------------------------------------------------------------------------

@@ -53,11 +53,13 @@ def _ready() -> bool:
 
 
 def _plan(
-    start: NDArray[np.float64], version: int, state: bytes, budget_m: float
+    start: NDArray[np.float64], version: int, state: bytes | None, budget_m: float
 ) -> tuple[NDArray[np.float64], dict[str, Any]]:
     from missiond.gp import load_state
 
     if _state["model"][0] != version:
+        if state is None:
+            raise PlanningError(f"posterior version {version} was not sent to the planner process")
         _state["model"] = (version, load_state(state))
     route: Route = _state["planner"].plan(start, _state["model"][1], budget_m)
     # A route's info holds a read-only mapping, which does not pickle: its fields cross as a dict.
@@ -76,6 +78,7 @@ class ProcessPlanner:
     def __init__(self, config: MissionConfig) -> None:
         self.config = config
         self._pool = self._start()
+        self._sent_version: int | None = None  # the process has this posterior: no need to send it again
 
     def _start(self) -> concurrent.futures.ProcessPoolExecutor:
         context = multiprocessing.get_context("spawn")  # never fork a process that has zenoh open
@@ -92,12 +95,15 @@ class ProcessPlanner:
         if not isinstance(state, bytes) or not isinstance(version, int):
             raise TypeError("ProcessPlanner plans on a mapper.Belief (it sends the posterior's bytes)")
         point = np.asarray(start, dtype=np.float64)
+        payload = None if version == self._sent_version else state
         try:
-            waypoints, info = self._pool.submit(_plan, point, version, state, budget_m).result()
+            waypoints, info = self._pool.submit(_plan, point, version, payload, budget_m).result()
         except BrokenProcessPool as exc:
             logger.warning("the planner process died: starting it again")
             self._pool = self._start()
+            self._sent_version = None
             raise PlanningError("the planner process died") from exc
+        self._sent_version = version
         return Route(waypoints, PlanInfo(**info))
 
     def reset(self) -> None:

@@ -631,7 +631,8 @@ class MavlinkLink:
         if self._state == "lost":
             if not self._failed and now - self._lost_at_s > o.lost_timeout_s:
                 self._failed = True
-                self._set_state("lost", "failed", f"no frame for {now - self._last_frame_s:.1f} s")
+                silence = now - self._last_frame_s
+                self._set_state("lost", "failed", f"no frame for {silence:.1f} s", now)
             return
         if self._state != "connected" or now - self._connected_at_s < o.startup_grace_s:
             return
@@ -642,18 +643,24 @@ class MavlinkLink:
         ):
             self._stats.link_losses += 1
             self._lost_at_s = now
-            self._set_state("lost", "lost", f"no frame for {silence:.1f} s")
+            self._set_state("lost", "lost", f"no frame for {silence:.1f} s", now)
             self._heartbeat.fire()  # wake waiters so they see the loss
 
-    def _set_state(self, state: LinkState, kind: LinkEventKind, detail: str) -> None:
+    def _set_state(
+        self, state: LinkState, kind: LinkEventKind, detail: str, time_s: float | None = None
+    ) -> None:
         self._state = state
-        self._publish_event(kind, detail)
+        self._publish_event(kind, detail, time_s)
 
-    def _publish_event(self, kind: LinkEventKind, detail: str) -> None:
+    def _publish_event(self, kind: LinkEventKind, detail: str, time_s: float | None = None) -> None:
+        """Publish one event stamped `time_s` (the watchdog's decision time), or now."""
         log = logger.warning if kind in ("lost", "failed", "overridden", "disarmed") else logger.info
         log("link %s%s", kind, f": {detail}" if detail else "")
         mode = self._status.mode if self._status is not None else ""
-        self._events.publish(LinkEvent(kind, self.clock.now_s(), detail, mode))
+        # The watchdog passes the time it decided at: the log line before may take a while on a loaded
+        # machine, and the gap between `lost` and `failed` must be the one the watchdog measured.
+        stamp = self.clock.now_s() if time_s is None else time_s
+        self._events.publish(LinkEvent(kind, stamp, detail, mode))
 
     # -- receiving ----------------------------------------------------------------------------------
 

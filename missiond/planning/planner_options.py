@@ -36,7 +36,8 @@ class PlannerOptions(Options):
     """The informative planner and the paper's knobs (epsilon, n_max, decision radius r).
 
     The baselines use `decision_radius_m` as their horizon so that all planners are comparable; the
-    lawnmower fits its lane spacing to the budget unless `line_spacing_m` is set.
+    lawnmower fits its lane spacing to the budget unless `line_spacing_m` is set. One default departs
+    from the paper: `completion = "x_star"` (see `missiond.planning.rrt_star`); `"none"` is the paper.
     """
 
     kind: Literal["rrtstar", "rigtree", "random", "lawnmower"] = option(
@@ -52,6 +53,11 @@ class PlannerOptions(Options):
     step_m: float = _like(RRTStarOptions, "step_m")
     rewire_radius_m: float = _like(
         RRTStarOptions, "rewire_radius_m", "RRT* rewiring radius; the RIG-tree's near radius"
+    )
+    completion: Literal["none", "x_star"] = option(
+        "x_star",
+        doc="score S by the route on to x* (\"x_star\", measured better on the Swan window) or alone "
+        "(\"none\", the paper)",
     )
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
     replan_at_fraction: float = option(
@@ -74,6 +80,7 @@ class PlannerOptions(Options):
             decision_radius_m=self.decision_radius_m,
             step_m=self.step_m,
             rewire_radius_m=self.rewire_radius_m,
+            completion=self.completion,
             seed=self.seed,
         )
 

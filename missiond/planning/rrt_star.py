@@ -20,8 +20,14 @@ Choices beyond the paper, each an option:
   path length r can be chosen, so uniform sampling over a 2 km map would waste almost every node.
   `float("inf")` samples the whole reachable free space, as in the paper.
 - S must lie at least `min_path_fraction * min(r, budget)` from the root along the tree (if any node
-  does), so the path is long enough for the next replan to finish before the boat reaches its end.
+  does), so the path is long enough for the next replan to finish before the boat reaches its end;
+  the last plan (budget below r) must spend the budget, to within a step (or a tenth of it).
 - Nodes beyond min(r, budget) are not added, so every node counts toward the choice of S.
+- `completion="x_star"` scores each candidate S by the mean entropy of the route root -> S -> x*, the
+  straight segment on to x* sampled at `completion_points` points (with length weighting only). The
+  paper's score sees only the r-disc: with r small against the workspace, the best path in the disc
+  fills a local gap and the boat wanders (on the Swan window, 60 m in 500 m, whole missions spent in
+  one third of it). The completion brings in where the unmapped field is; near x* it fades out.
 
 State between calls: none by default. The daemon passes the end of the previous path as the next
 `start`. With `warm_start=True`, a plan whose start equals the previous S reuses the subtree below S
@@ -86,6 +92,10 @@ class RRTStarOptions(Options):
     entropy_weighting: Literal["length", "node"] = option(
         "length", doc="h(v): length-weighted entropy along the edges, or the paper's sum over nodes"
     )
+    completion: Literal["none", "x_star"] = option(
+        "none", doc="score S alone (the paper), or by the route root -> S -> x* (straight on to x*)"
+    )
+    completion_points: int = option(8, 1, 256, doc="entropy samples on each straight completion to x*")
     max_iterations_factor: int = option(10, 1, None, doc="at most this many times n_max growth steps")
     warm_start: bool = option(False, doc="reuse the subtree below S when the next start is S")
     acquisition: AcquisitionOptions = field(default_factory=AcquisitionOptions)
@@ -96,6 +106,8 @@ class RRTStarOptions(Options):
             raise InvalidOptionError(
                 "min_step_m", f"{self.min_step_m:g} must be smaller than step_m ({self.step_m:g})"
             )
+        if self.completion not in ("none", "x_star"):
+            raise InvalidOptionError("completion", f"{self.completion!r} is not one of 'none', 'x_star'")
         if self.entropy_weighting not in ("length", "node"):
             raise InvalidOptionError(
                 "entropy_weighting", f"{self.entropy_weighting!r} is not one of 'length', 'node'"
@@ -145,7 +157,13 @@ class InformativeRRTStar:
             entropy = entropy_at(belief, tree.xy[: tree.n])
         with watch("select"):
             h = self._cumulative_entropy(tree, entropy)
-            best = self._choose(tree, h, limit)
+        completion = None
+        if opts.completion == "x_star" and opts.entropy_weighting == "length":
+            with watch("gp_predict"):
+                completion = self._completion(tree, ws, belief, acq.x_star, entropy)
+        with watch("select"):
+            last = request.budget_m < opts.decision_radius_m  # the budget, not r, bounds this plan
+            best = self._choose(tree, h, limit, completion, last)
         self.last_tree = tree.snapshot(entropy, h)
         x_star = (float(acq.x_star[0]), float(acq.x_star[1]))
         if best is None:
@@ -269,13 +287,63 @@ class InformativeRRTStar:
             h[v] = h[parent[v]] + g
         return h
 
-    def _choose(self, tree: Tree, h: NDArray[np.float64], limit_m: float) -> int | None:
-        """S = argmax h / d among nodes at least min_path_fraction * limit away (if any), else all."""
+    def _completion(
+        self,
+        tree: Tree,
+        ws: Workspace,
+        belief: Belief,
+        x_star: NDArray[np.float64],
+        node_entropy: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per node v: the length |v - x*| and the entropy integral of the straight segment v -> x*.
+
+        Why: S is chosen within r of the root, and the entropy inside that disc says little about where
+        the unmapped field is once r is small against the workspace (60 m in a 500 m window): the path
+        that is best inside the disc fills a local gap and the boat wanders. Scoring the route on to x*
+        (the entropy maximiser, already found) adds what lies beyond the disc: nodes from which the way
+        to the unmapped field is informative win, and near x* the local entropy decides again.
+        """
+        k = self.options.completion_points
+        xy = tree.xy[: tree.n]
+        fractions = (np.arange(k) + 0.5) / k
+        points = (xy[:, None, :] + fractions[None, :, None] * (x_star - xy)[:, None, :]).reshape(-1, 2)
+        entropy = entropy_at(belief, points).reshape(tree.n, k)
+        # Points on land or in an obstacle are never sampled and their variance stays high: counted,
+        # they would draw the boat toward obstacles. A segment with no free point counts as its start.
+        free = ws.points_free(points).reshape(tree.n, k)
+        count = free.sum(axis=1)
+        summed = np.where(free, entropy, 0.0).sum(axis=1)
+        mean = np.where(count > 0, summed / np.maximum(count, 1), node_entropy)
+        length = np.linalg.norm(x_star - xy, axis=1)
+        return length, length * mean
+
+    def _choose(
+        self,
+        tree: Tree,
+        h: NDArray[np.float64],
+        limit_m: float,
+        completion: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+        last: bool = False,
+    ) -> int | None:
+        """S = argmax h / d among nodes at least min_path_fraction * limit away (if any), else all.
+
+        With a completion (length, entropy integral to x*), the mean entropy is that of the whole route
+        root -> S -> x*: (h + completion) / (d + length).
+        """
         if tree.n < 2:
             return None
         d = tree.cost[1 : tree.n]
-        score = h[1 : tree.n] / d
-        far = d >= self.options.min_path_fraction * limit_m - 1e-9
+        if completion is None:
+            score = h[1 : tree.n] / d
+        else:
+            length, integral = completion[0][1:], completion[1][1:]
+            score = (h[1 : tree.n] + integral) / (d + length)
+        # The last plan spends what is left (within a step): a shorter one would end the mission
+        # early, or below the follower's switch radius, be a route it cannot drive.
+        fraction = self.options.min_path_fraction
+        slack_m = min(self.options.step_m, 0.1 * limit_m)
+        floor_m = max(fraction * limit_m, limit_m - slack_m) if last else fraction * limit_m
+        far = d >= floor_m - 1e-9
         if far.any():
             score = np.where(far, score, -np.inf)
         return 1 + int(np.argmax(score))

@@ -27,6 +27,17 @@ class BumpBelief:
         return np.zeros(d2.shape[0]), var
 
 
+class SumBelief:
+    """The variances of several beliefs added: a near and a far region of high variance."""
+
+    def __init__(self, *parts: BumpBelief) -> None:
+        self.parts = parts
+
+    def predict(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        var = sum(part.predict(xs)[1] for part in self.parts)
+        return np.zeros(np.asarray(xs).shape[0]), np.asarray(var)
+
+
 class ConstantBelief:
     """The same variance everywhere (NaN or negative to test bad beliefs)."""
 

@@ -15,7 +15,7 @@ from missiond.planning import (
 )
 from missiond.planning.entropy import mean_entropy_along
 from missiond.planning.tree import TreeSnapshot
-from tests.planning.beliefs import BumpBelief, ConstantBelief, FailingBelief
+from tests.planning.beliefs import BumpBelief, ConstantBelief, FailingBelief, SumBelief
 
 
 def _tree(planner: InformativeRRTStar) -> TreeSnapshot:
@@ -129,6 +129,24 @@ def test_epsilon_one_heads_for_x_star(synthetic_ws: Workspace) -> None:
     assert gain > 0.9 * planner.options.decision_radius_m
 
 
+def test_completion_to_x_star_leaves_a_local_gap_for_the_unmapped_field(synthetic_ws: Workspace) -> None:
+    """A small gap of variance beside the start wins the paper's score; scored on to x*, the unmapped
+    field beyond r does."""
+    start = np.array([45.0, 35.0])
+    near = BumpBelief((45.0, 50.0), width_m=5.0, height=0.3)
+    belief = SumBelief(near, BumpBelief((95.0, 10.0), width_m=20.0))
+    ends = {}
+    for completion in ("none", "x_star"):
+        options = RRTStarOptions(epsilon=0.1, completion=completion, seed=0)  # type: ignore[arg-type]
+        ends[completion] = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 400.0).end
+    far = np.array([95.0, 10.0])
+    assert np.linalg.norm(ends["none"] - near.centre) < 12.0  # the paper's score fills the gap
+    gain = np.linalg.norm(start - far) - np.linalg.norm(ends["x_star"] - far)
+    # heads for the unmapped field, by the shortest path allowed (min_path_fraction of r): the straight
+    # completion is the better way on
+    assert gain > 0.45 * RRTStarOptions().decision_radius_m
+
+
 def test_path_respects_radius_and_budget(synthetic_ws: Workspace) -> None:
     """The path is at most r long, at most the budget when that is smaller, and at least half of it."""
     belief = ConstantBelief(1.0)
@@ -136,8 +154,18 @@ def test_path_respects_radius_and_budget(synthetic_ws: Workspace) -> None:
     long = planner.plan((50.0, 40.0), belief, 400.0)
     short = planner.plan((50.0, 40.0), belief, 12.0)
     assert 15.0 - 1e-9 <= long.length_m <= 30.0 + 1e-9
-    assert 6.0 - 1e-9 <= short.length_m <= 12.0 + 1e-9
+    assert 12.0 - 1.2 - 1e-9 <= short.length_m <= 12.0 + 1e-9  # the last plan spends the budget
     assert long.waypoints[0].tolist() == [50.0, 40.0]
+
+
+@pytest.mark.parametrize("completion", ["none", "x_star"])
+def test_the_last_plan_spends_the_budget(synthetic_ws: Workspace, completion: str) -> None:
+    """With less budget than r, the path uses it to within a tenth: a shorter one ends the mission early."""
+    belief = BumpBelief((90.0, 15.0), width_m=5.0)  # the completion prefers short paths toward it
+    options = RRTStarOptions(completion=completion, seed=1)  # type: ignore[arg-type]
+    for budget_m in (5.0, 10.0, 25.0):
+        path = InformativeRRTStar(synthetic_ws, options).plan((45.0, 35.0), belief, budget_m)
+        assert 0.9 * budget_m - 1e-9 <= path.length_m <= budget_m + 1e-9
 
 
 def test_zero_budget_gives_empty_path_with_reason(synthetic_ws: Workspace) -> None:

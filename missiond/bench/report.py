@@ -205,6 +205,10 @@ def goals(groups: dict[str, list[Record]]) -> list[str]:
     check("ours RMSE / RIG-tree (GP) RMSE", mine / rmse("rigtree exact").mean, 1.0)
     check("ours RMSE / random (SSGP) RMSE", mine / rmse("random streaming").mean, 0.8)
     check("ours RMSE / lawnmower (SSGP) RMSE", mine / rmse("lawnmower streaming").mean, 1.0)
+    for eps in ("0.2", "0.3"):  # the goal is on the default (0.1); the others shown, not chosen after
+        ratio = rmse(f"rrtstar eps={eps} streaming").mean / rmse("lawnmower streaming").mean
+        if math.isfinite(ratio):
+            lines.append(f"- info  ours (eps = {eps}) RMSE / lawnmower (SSGP) RMSE: {ratio:.3f}")
     for planner in ("rigtree", "random"):
         sparse, exact = groups.get(f"{planner} streaming", []), groups.get(f"{planner} exact", [])
         check(

@@ -56,8 +56,8 @@ class PlannerOptions(Options):
     )
     completion: Literal["none", "x_star"] = option(
         "x_star",
-        doc="score S by the route on to x* (\"x_star\", measured better on the Swan window) or alone "
-        "(\"none\", the paper)",
+        doc='score S by the route on to x* ("x_star", measured better on the Swan window) or alone '
+        '("none", the paper)',
     )
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
     replan_at_fraction: float = option(

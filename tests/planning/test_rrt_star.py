@@ -137,7 +137,7 @@ def test_completion_to_x_star_leaves_a_local_gap_for_the_unmapped_field(syntheti
     belief = SumBelief(near, BumpBelief((95.0, 10.0), width_m=20.0))
     ends = {}
     for completion in ("none", "x_star"):
-        options = RRTStarOptions(epsilon=0.1, completion=completion, seed=0)  # type: ignore[arg-type]
+        options = RRTStarOptions(epsilon=0.1, completion=completion, seed=0)
         ends[completion] = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 400.0).end
     far = np.array([95.0, 10.0])
     assert np.linalg.norm(ends["none"] - near.centre) < 12.0  # the paper's score fills the gap

@@ -203,14 +203,33 @@ def run_streaming(
     return out, stats
 
 
+@dataclass(frozen=True)
+class Model:
+    """What the exact reference shares with the StreamingSGP it is compared with: the covariance."""
+
+    kernel: str
+    detail_lengthscale_m: float | None = None
+    detail_fraction: float = 0.05
+
+    @classmethod
+    def of(cls, options: StreamingSGPOptions) -> Model:
+        return cls(options.kernel, options.detail_lengthscale_m, options.detail_fraction)
+
+    @property
+    def name(self) -> str:
+        if self.detail_lengthscale_m is None:
+            return self.kernel
+        return f"{self.kernel}+detail{self.detail_lengthscale_m:g}"
+
+
 def exact_reference(
-    track: Track, kernel: str, up_to: int = SIZES[-1], train: bool = True
+    track: Track, model: Model, up_to: int = SIZES[-1], train: bool = True
 ) -> dict[int, Scores]:
     """The exact GP trained to convergence at each size (warm started), from the cache when there.
 
     Without ``train``, only the cached sizes are returned.
     """
-    path = CACHE / f"exact-{track.name}-{kernel}.json"
+    path = CACHE / f"exact-{track.name}-{model.name}.json"
     cached = json.loads(path.read_text()) if path.is_file() else {}
     x, y, grid, truth = track_data(track)
     out: dict[int, Scores] = {}
@@ -220,7 +239,7 @@ def exact_reference(
         if key not in cached and not train:
             break
         if key not in cached:
-            cached[key] = _train_exact(x[:n], y[:n], grid, truth, kernel, hyper)
+            cached[key] = _train_exact(x[:n], y[:n], grid, truth, model, hyper)
             CACHE.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(cached, indent=1))
         entry = cached[key]
@@ -234,15 +253,17 @@ def _train_exact(
     y: FloatArray,
     grid: FloatArray,
     truth: FloatArray,
-    kernel: str,
+    model: Model,
     start: dict[str, Any] | None,
 ) -> dict[str, Any]:
     from missiond.gp import Hyperparameters
 
     options = ExactGPOptions(
-        kernel=kernel,  # type: ignore[arg-type]
+        kernel=model.kernel,  # type: ignore[arg-type]
+        detail_lengthscale_m=model.detail_lengthscale_m,
+        detail_fraction=model.detail_fraction,
         optimizer="lbfgs",
-        steps_per_update=100,
+        steps_per_update=200,
         convergence_rtol=1e-8,
         gradient_tol=1e-5,
     )
@@ -253,7 +274,7 @@ def _train_exact(
     seconds = time.perf_counter() - t0
     s = scores(gp, grid, truth, seconds)
     print(
-        f"    exact {kernel} n={x.shape[0]}: {seconds:.0f} s, {rep.steps} steps "
+        f"    exact {model.name} n={x.shape[0]}: {seconds:.0f} s, {rep.steps} steps "
         f"({rep.learning_stop_reason}), "
         f"RMSE {s.rmse_m:.3f}",
         file=sys.stderr,
@@ -296,9 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.exact_only:  # size by size over the tracks, so that the small sizes are all there first
         for n in SIZES:
             for track in chosen:
-                exact_reference(track, options.kernel, up_to=n)
+                exact_reference(track, Model.of(options), up_to=n)
         return 0
-    print(f"StreamingSGP {options.kernel}, {options.optimizer}, <= {options.steps_per_update} steps, "
+    print(f"StreamingSGP {Model.of(options).name}, {options.optimizer}, <= {options.steps_per_update} steps, "
           f"rtol {options.convergence_rtol:g}, gtol {options.gradient_tol:g}, "
           f"learn_mean {options.learn_mean}; "
           f"torch {torch.__version__}")  # fmt: skip
@@ -309,7 +330,11 @@ def main(argv: list[str] | None = None) -> int:
     failures: list[str] = []
     for track in chosen:
         ours, stats = run_streaming(track, options, sizes)
-        ref = {} if args.no_exact else exact_reference(track, options.kernel, train=args.train_exact)
+        ref = (
+            {}
+            if args.no_exact
+            else exact_reference(track, Model.of(options), up_to=sizes[-1], train=args.train_exact)
+        )
         for n in sizes:
             s = ours[n]
             e = ref.get(n)

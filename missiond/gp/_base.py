@@ -27,13 +27,18 @@ def initial_hyperparameters(y: FloatArray, options: LearningOptions) -> Hyperpar
     Prior mean: the batch mean (then learned, with ``learn_mean``; a zero prior mean is wrong for
     bathymetry at -10 m). Outputscale: the batch variance; noise: ``initial_noise_fraction`` of its
     standard deviation; lengthscale: ``initial_lengthscale_m``. All clipped to the learning bounds.
+    With ``detail_lengthscale_m``, the detail kernel starts there with ``detail_fraction`` of the variance.
     """
     b = options.bounds()
     var = float(np.var(y)) if y.size > 1 else 0.0
     var = min(max(var, b.outputscale[0]), b.outputscale[1])
     sd = min(max(options.initial_noise_fraction * math.sqrt(var), b.noise_sd[0]), b.noise_sd[1])
     ls = min(max(options.initial_lengthscale_m, b.lengthscale_m[0]), b.lengthscale_m[1])
-    return Hyperparameters((ls, ls), var, sd, float(np.mean(y)))
+    if options.detail_lengthscale_m is None:
+        return Hyperparameters((ls, ls), var, sd, float(np.mean(y)))
+    dls = min(max(options.detail_lengthscale_m, b.lengthscale_m[0]), b.lengthscale_m[1])
+    dvar = min(max(options.detail_fraction * var, b.outputscale[0]), b.outputscale[1])
+    return Hyperparameters((ls, ls), var, sd, float(np.mean(y)), (dls, dls), dvar)
 
 
 def numpy_kernel(h: Hyperparameters, kernel: KernelName = "rbf") -> KernelFn:
@@ -60,7 +65,7 @@ def prior_prediction(
             "to predict from the prior, or call update(x, y) first"
         )
     n = pts.shape[0]
-    return np.full(n, h.mean), np.full(n, h.outputscale)
+    return np.full(n, h.mean), np.full(n, h.signal_variance)
 
 
 def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: float | None) -> int:

@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from missiond.gp.kernel import KernelName, covariance
+from missiond.gp.kernel import KernelName, covariance, prior_variance
 from missiond.gp.linalg import robust_cholesky, tri_solve, tri_solve_t
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -137,7 +137,7 @@ def online_bound(
     n = x.shape[0]
     m = z_b.shape[0]
     K_bb = covariance(kernel, z_b, z_b, lengthscale, outputscale)
-    scale = float(outputscale.detach())
+    scale = float(prior_variance(outputscale).detach())
     L_b, j_b = robust_cholesky(K_bb, scale, jitter.base, jitter.maximum, "K_bb (inducing covariance)")
     K_bf = covariance(kernel, z_b, x, lengthscale, outputscale)
     A_f = tri_solve(L_b, K_bf) / noise_sd
@@ -146,7 +146,7 @@ def online_bound(
     b_a = None if old is None else _mean_direction(old, with_mean)
     D = torch.eye(m, dtype=x.dtype) + A_f @ A_f.mT
     value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
-    value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum()
+    value = value - 0.5 * n * prior_variance(outputscale) / s2 + 0.5 * (A_f * A_f).sum()
     if old is not None:
         if old.M is None:
             raise ValueError("old summary lacks M; build it with OldSummary.of(post, with_M=True)")
@@ -218,9 +218,10 @@ def prefix_bound_value(
     K = covariance(kernel, z_b, z_b, lengthscale, outputscale)
     K_bf = covariance(kernel, z_b, x, lengthscale, outputscale)
     core: torch.Tensor = _PrefixCore.apply(  # type: ignore[no-untyped-call]
-        K, K_bf, s2, y, old.M, old.eta, float(outputscale.detach()), jitter
+        K, K_bf, s2, y, old.M, old.eta, float(prior_variance(outputscale).detach()), jitter
     )
-    value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2 - 0.5 * n * outputscale / s2
+    value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
+    value = value - 0.5 * n * prior_variance(outputscale) / s2
     return value + old.const + core
 
 
@@ -300,7 +301,7 @@ def extend_posterior(
     p = pa.z.shape[0]
     k = z_new.shape[0]
     s2 = noise_sd * noise_sd
-    scale = float(outputscale)
+    scale = float(prior_variance(outputscale))
     L_b = pa.L_K
     j_b = pa.k_jitter
     if k:
@@ -334,7 +335,7 @@ def extend_posterior(
     rhs[:p] += pa.L_D @ pa.g
     g = tri_solve(L_D, rhs)
     value = -0.5 * n * LOG_2PI - 0.5 * n * torch.log(s2) - 0.5 * (y @ y) / s2
-    value = value - 0.5 * n * outputscale / s2 + 0.5 * (A_f * A_f).sum() + old.const
+    value = value - 0.5 * n * prior_variance(outputscale) / s2 + 0.5 * (A_f * A_f).sum() + old.const
     value = value + 0.5 * (g @ g) - torch.log(torch.diagonal(L_D)).sum()
     g_mean = None
     b_a = _mean_direction(old, with_mean)
@@ -401,7 +402,7 @@ def predict(
         A = tri_solve(post.L_K, covariance(kernel, post.z, xc, lengthscale, outputscale))
         B = tri_solve(post.L_D, A)
         means.append(B.mT @ post.g)
-        variances.append((outputscale - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
+        variances.append((prior_variance(outputscale) - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
     if not means:
         empty = torch.zeros(0, dtype=xs.dtype)
         return empty, empty

@@ -17,10 +17,12 @@ from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.kernel import (
     KernelName,
+    components,
     covariance,
     kernel_values,
     lengthscale_gradient,
     phi,
+    prior_variance,
     scaled_sq_distance,
 )
 from missiond.gp.learning import NOT_LEARNED, maximise
@@ -106,11 +108,15 @@ class _ExactLML(torch.autograd.Function):
         profile_mean: bool,
         box: dict[str, Any],
     ) -> torch.Tensor:
-        sq = scaled_sq_distance(X, X, lengthscale)
-        K = kernel_values(kernel, sq, outputscale)
-        Ky = K.clone()
+        parts = components(lengthscale, outputscale)
+        sqs = [scaled_sq_distance(X, X, ls) for ls, _ in parts]
+        Ks = [kernel_values(kernel, sq, os) for sq, (_, os) in zip(sqs, parts, strict=True)]
+        Ky = Ks[0].clone()
+        for K in Ks[1:]:
+            Ky.add_(K)
         Ky.diagonal().add_(noise_sd * noise_sd)
-        L, j = robust_cholesky(Ky, float(outputscale), jitter, max_jitter, "K + noise (exact GP)")
+        scale = float(prior_variance(outputscale))
+        L, j = robust_cholesky(Ky, scale, jitter, max_jitter, "K + noise (exact GP)")
         del Ky
         alpha = torch.cholesky_solve(Y.unsqueeze(-1), L).squeeze(-1)
         value = -0.5 * (Y @ alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * X.shape[0] * _LOG_2PI
@@ -122,27 +128,35 @@ class _ExactLML(torch.autograd.Function):
             alpha = alpha - delta * w
             value = value + shift.gain
         ctx.kernel = kernel
-        ctx.save_for_backward(
-            lengthscale, outputscale, noise_sd, X, K, L, alpha, None if kernel == "rbf" else sq
-        )
+        ctx.n_parts = len(parts)
+        saved_sq = [None if kernel == "rbf" else sq for sq in sqs]
+        ctx.save_for_backward(lengthscale, outputscale, noise_sd, X, L, alpha, *Ks, *saved_sq)
         box.update(L=L, alpha=alpha, jitter=j, delta=delta)
         return value
 
     @staticmethod
     def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
-        lengthscale, outputscale, noise_sd, X, K, L, alpha, sq = ctx.saved_tensors
+        lengthscale, outputscale, noise_sd, X, L, alpha, *rest = ctx.saved_tensors
+        c = ctx.n_parts
+        Ks, sqs = rest[:c], rest[c:]
         W = torch.cholesky_inverse(L)  # K_y^{-1}
         W.neg_().add_(torch.outer(alpha, alpha))  # alpha alpha^T - K_y^{-1} = 2 dF/dK_y
         g_sd = 0.5 * torch.diagonal(W).sum() * 2.0 * noise_sd
-        g_os = 0.5 * torch.dot(W.reshape(-1), K.reshape(-1)) / outputscale  # dK/ds = K / s
-        if sq is None:
-            W.mul_(K)  # RBF: s phi(r) = K
+        g_ls, g_os = [], []
+        parts = components(lengthscale, outputscale)
+        for i, ((ls, os), K, sq) in enumerate(zip(parts, Ks, sqs, strict=True)):
+            g_os.append(0.5 * torch.dot(W.reshape(-1), K.reshape(-1)) / os)  # dK/ds = K / s
+            # RBF: s phi(r) = K; dK/dl_d = s phi(r) Delta_d^2 / l_d^3, summed against W (symmetric).
+            # The last component scales W in place: n x n memory matters at 10,000 samples.
+            H = W if i == c - 1 else W.clone()
+            H.mul_(K if sq is None else phi(ctx.kernel, sq).mul_(os))
+            g_ls.append(0.5 * lengthscale_gradient(H, X, X, ls))
+        if c == 1:
+            gl, go = g_ls[0], g_os[0]
         else:
-            W.mul_(phi(ctx.kernel, sq).mul_(outputscale))
-        # dK/dl_d = s phi(r) Delta_d^2 / l_d^3, summed against W (symmetric)
-        g_ls = 0.5 * lengthscale_gradient(W, X, X, lengthscale)
+            gl, go = torch.stack(g_ls), torch.stack(g_os)
         none = (None,) * 7
-        return (grad * g_ls, grad * g_os, grad * g_sd, *none)
+        return (grad * gl, grad * go, grad * g_sd, *none)
 
 
 class ExactGP(RegressorBase):
@@ -237,7 +251,7 @@ class ExactGP(RegressorBase):
                 K_sf = covariance(self.options.kernel, to_tensor(pts[i : i + 2048] - self._origin), X, ls, os)
                 V = tri_solve(self._fit.L, K_sf.mT)
                 means.append(K_sf @ self._fit.alpha)
-                variances.append((os - (V * V).sum(0)).clamp_min(0.0))
+                variances.append((prior_variance(os) - (V * V).sum(0)).clamp_min(0.0))
         if not means:
             return np.zeros(0), np.zeros(0)
         return to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances))

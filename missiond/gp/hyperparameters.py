@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -35,7 +36,9 @@ class Hyperparameters:
     :math:`f \sim \mathcal{GP}(\mu, k)`, :math:`k(x, x') = s \exp(-\tfrac12 \sum_i ((x_i - x'_i)/l_i)^2)`,
     :math:`y = f(x) + \varepsilon`, :math:`\varepsilon \sim \mathcal N(0, \sigma^2)`, with
     ``lengthscale_m`` = (l_x, l_y) metres, ``outputscale`` = s (units of y squared), ``noise_sd`` = σ
-    (units of y) and ``mean`` = μ (units of y).
+    (units of y) and ``mean`` = μ (units of y). With a detail component the covariance is the sum
+    k + k_d of two kernels of the same family, k_d with ``detail_lengthscale_m`` and
+    ``detail_outputscale`` (both set or both None).
 
     Example:
         >>> Hyperparameters(lengthscale_m=(25.0, 25.0), outputscale=1.0, noise_sd=0.1, mean=-8.0).noise_sd
@@ -46,6 +49,8 @@ class Hyperparameters:
     outputscale: float
     noise_sd: float
     mean: float = 0.0
+    detail_lengthscale_m: tuple[float, float] | None = None
+    detail_outputscale: float | None = None
 
     def __post_init__(self) -> None:
         ls = tuple(self.lengthscale_m)
@@ -62,23 +67,57 @@ class Hyperparameters:
         if not math.isfinite(mean):
             raise ValueError(f"mean must be finite; got {self.mean!r}")
         object.__setattr__(self, "mean", mean)
+        self._check_detail()
+
+    def _check_detail(self) -> None:
+        if (self.detail_lengthscale_m is None) != (self.detail_outputscale is None):
+            raise ValueError(
+                "detail_lengthscale_m and detail_outputscale must be set together; got "
+                f"{self.detail_lengthscale_m!r} and {self.detail_outputscale!r}"
+            )
+        if self.detail_lengthscale_m is None:
+            return
+        dls = tuple(self.detail_lengthscale_m)
+        if len(dls) != 2:
+            raise ValueError(f"detail_lengthscale_m must have two entries (x, y); got {dls!r}")
+        object.__setattr__(
+            self,
+            "detail_lengthscale_m",
+            (_positive("detail_lengthscale_m[0]", dls[0]), _positive("detail_lengthscale_m[1]", dls[1])),
+        )
+        object.__setattr__(
+            self, "detail_outputscale", _positive("detail_outputscale", float(self.detail_outputscale or 0))
+        )
+
+    @property
+    def signal_variance(self) -> float:
+        """k(x, x): the prior variance of the field (both components' outputscales)."""
+        return self.outputscale + (self.detail_outputscale or 0.0)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary (floats keep their exact value through ``json``)."""
-        return {
+        d: dict[str, Any] = {
             "lengthscale_m": list(self.lengthscale_m),
             "outputscale": self.outputscale,
             "noise_sd": self.noise_sd,
             "mean": self.mean,
         }
+        if self.detail_lengthscale_m is not None:
+            d["detail_lengthscale_m"] = list(self.detail_lengthscale_m)
+            d["detail_outputscale"] = self.detail_outputscale
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Hyperparameters:
         """The inverse of :meth:`to_dict`."""
         ls = d["lengthscale_m"]
+        dls = d.get("detail_lengthscale_m")
+        dos = d.get("detail_outputscale")
         return cls(
-            (float(ls[0]), float(ls[1])), float(d["outputscale"]), float(d["noise_sd"]), float(d["mean"])
-        )
+            (float(ls[0]), float(ls[1])), float(d["outputscale"]), float(d["noise_sd"]), float(d["mean"]),
+            None if dls is None else (float(dls[0]), float(dls[1])),
+            None if dos is None else float(dos),
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -96,9 +135,11 @@ class HyperparameterBounds:
 
 
 class RawHyperparameters:
-    """Unconstrained learnable tensor ``raw`` = (raw_l_x, raw_l_y, raw_outputscale, raw_noise_sd).
+    """Unconstrained learnable tensor ``raw``: (raw_l_x, raw_l_y, raw_outputscale, raw_noise_sd).
 
-    The prior mean is not learned: it is fixed after the first batch (see the model classes).
+    With a detail component, (raw_detail_l_x, raw_detail_l_y, raw_detail_outputscale) follow.
+
+    The prior mean is not learned here: the models profile it out (or fix it after the first batch).
     """
 
     def __init__(self, h: Hyperparameters, bounds: HyperparameterBounds) -> None:
@@ -112,15 +153,24 @@ class RawHyperparameters:
             self._os.inverse(h.outputscale),
             self._sd.inverse(h.noise_sd),
         ]
+        self.detail = h.detail_lengthscale_m is not None and h.detail_outputscale is not None
+        if h.detail_lengthscale_m is not None and h.detail_outputscale is not None:
+            values += [
+                self._ls.inverse(h.detail_lengthscale_m[0]),
+                self._ls.inverse(h.detail_lengthscale_m[1]),
+                self._os.inverse(h.detail_outputscale),
+            ]
         self.raw = torch.tensor(values, dtype=DTYPE, requires_grad=True)
 
     def lengthscale(self) -> torch.Tensor:
-        """(2,) metres, differentiable."""
-        return self._ls.transform(self.raw[:2])
+        """(2,) metres, or (2, 2) (broad, detail) with a detail component; differentiable."""
+        broad = self._ls.transform(self.raw[:2])
+        return torch.stack([broad, self._ls.transform(self.raw[4:6])]) if self.detail else broad
 
     def outputscale(self) -> torch.Tensor:
-        """Signal variance, differentiable."""
-        return self._os.transform(self.raw[2])
+        """Signal variance, or (2,) (broad, detail) with a detail component; differentiable."""
+        broad = self._os.transform(self.raw[2])
+        return torch.stack([broad, self._os.transform(self.raw[6])]) if self.detail else broad
 
     def noise_sd(self) -> torch.Tensor:
         """Noise standard deviation, differentiable."""
@@ -134,14 +184,23 @@ class RawHyperparameters:
         batches, maximum likelihood wanders out along it and extrapolates that slope across the unseen
         field. The prior picks a point on the ridge; with more data the bound outweighs it.
         """
-        return lengthscale_log_prior(self.lengthscale(), centre_m, sd)
+        return lengthscale_log_prior(self._ls.transform(self.raw[:2]), centre_m, sd)
 
     def value(self) -> Hyperparameters:
         """Current values in physical units."""
         with torch.no_grad():
-            ls = self.lengthscale()
-            return Hyperparameters(
-                (float(ls[0]), float(ls[1])), float(self.outputscale()), float(self.noise_sd()), self.mean
+            ls = self._ls.transform(self.raw[:2])
+            h = Hyperparameters(
+                (float(ls[0]), float(ls[1])), float(self._os.transform(self.raw[2])), float(self.noise_sd()),
+                self.mean,
+            )  # fmt: skip
+            if not self.detail:
+                return h
+            dls = self._ls.transform(self.raw[4:6])
+            return dataclasses.replace(
+                h,
+                detail_lengthscale_m=(float(dls[0]), float(dls[1])),
+                detail_outputscale=float(self._os.transform(self.raw[6])),
             )
 
 
@@ -154,9 +213,13 @@ def lengthscale_log_prior(lengthscale: torch.Tensor, centre_m: float, sd: float 
 
 
 def tensors(h: Hyperparameters) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(lengthscale, outputscale, noise_sd) as constant float64 tensors."""
-    return (
-        torch.tensor(h.lengthscale_m, dtype=DTYPE),
-        torch.tensor(h.outputscale, dtype=DTYPE),
-        torch.tensor(h.noise_sd, dtype=DTYPE),
-    )
+    """(lengthscale, outputscale, noise_sd) as constant float64 tensors.
+
+    With a detail component the first two are (2, 2) and (2,), as :func:`missiond.gp.kernel.covariance`
+    takes them.
+    """
+    sd = torch.tensor(h.noise_sd, dtype=DTYPE)
+    if h.detail_lengthscale_m is None or h.detail_outputscale is None:
+        return torch.tensor(h.lengthscale_m, dtype=DTYPE), torch.tensor(h.outputscale, dtype=DTYPE), sd
+    ls = torch.tensor([h.lengthscale_m, h.detail_lengthscale_m], dtype=DTYPE)
+    return ls, torch.tensor([h.outputscale, h.detail_outputscale], dtype=DTYPE), sd

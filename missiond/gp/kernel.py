@@ -12,6 +12,12 @@ All three have :math:`\partial k/\partial l_d = s\,\varphi(r)\,\Delta_d^2 / l_d^
 :math:`\tfrac53(1 + \sqrt5 r)e^{-\sqrt5 r}`, finite at r = 0, so one fused backward pass serves them all.
 The Matérn kernels are rougher than the RBF (once and twice mean-square differentiable), which is what
 bathymetry with banks and channels looks like; the benchmark compares their calibration.
+
+A sum of kernels of the same family (a broad one and a detail one) is passed as a (C, 2) lengthscale and
+a (C,) outputscale: :func:`covariance` adds the components, each with the fused backward pass. A
+single stationary kernel learns one scale for the whole window: the detail component holds the
+few-metre structure next to the track that the broad one smooths over, so the variance there is not
+near zero.
 """
 
 from __future__ import annotations
@@ -23,7 +29,17 @@ import torch
 
 from missiond.gp.options import KERNELS, KernelName
 
-__all__ = ["KERNELS", "KernelName", "covariance", "kernel_values", "phi", "rbf", "scaled_sq_distance"]
+__all__ = [
+    "KERNELS",
+    "KernelName",
+    "components",
+    "covariance",
+    "kernel_values",
+    "phi",
+    "prior_variance",
+    "rbf",
+    "scaled_sq_distance",
+]
 
 _SQRT3 = math.sqrt(3.0)
 _SQRT5 = math.sqrt(5.0)
@@ -38,8 +54,8 @@ def covariance(
 ) -> torch.Tensor:
     """Cross-covariance matrix (n, m) of centred metres ``x1`` (n, 2) and ``x2`` (m, 2).
 
-    ``lengthscale`` is (2,) metres, ``outputscale`` the signal variance. Differentiable in all arguments;
-    in the hyperparameters through a fused backward pass.
+    ``lengthscale`` is (2,) metres, ``outputscale`` the signal variance; or (C, 2) and (C,) for a sum
+    of C kernels. Differentiable in all arguments; in the hyperparameters through a fused backward pass.
 
     Example:
         >>> x = torch.zeros(1, 2, dtype=torch.float64)
@@ -47,10 +63,29 @@ def covariance(
         >>> float(covariance("matern52", x, x, one, torch.tensor(2.0, dtype=torch.float64)))
         2.0
     """
-    if x1.requires_grad or x2.requires_grad:  # gradients in the inputs: plain autograd
-        return kernel_values(kernel, scaled_sq_distance(x1, x2, lengthscale), outputscale)
-    K: torch.Tensor = _InHyperparameters.apply(kernel, x1, x2, lengthscale, outputscale)  # type: ignore[no-untyped-call]
-    return K
+    total: torch.Tensor | None = None
+    for ls, os in components(lengthscale, outputscale):
+        if x1.requires_grad or x2.requires_grad:  # gradients in the inputs: plain autograd
+            K = kernel_values(kernel, scaled_sq_distance(x1, x2, ls), os)
+        else:
+            K = _InHyperparameters.apply(kernel, x1, x2, ls, os)  # type: ignore[no-untyped-call]
+        total = K if total is None else total + K
+    assert total is not None
+    return total
+
+
+def components(
+    lengthscale: torch.Tensor, outputscale: torch.Tensor
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The (lengthscale (2,), outputscale) pair of each summed kernel: one for a (2,) lengthscale."""
+    if lengthscale.ndim == 1:
+        return [(lengthscale, outputscale)]
+    return [(lengthscale[c], outputscale[c]) for c in range(lengthscale.shape[0])]
+
+
+def prior_variance(outputscale: torch.Tensor) -> torch.Tensor:
+    """k(x, x): the outputscale, or the sum of the components' outputscales."""
+    return outputscale.sum()
 
 
 def rbf(

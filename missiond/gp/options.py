@@ -37,7 +37,9 @@ class LearningOptions(Options):
     first batch and the noise at ``initial_noise_fraction`` of its standard deviation (both clipped to
     the bounds). The constant prior mean starts at the first batch's mean and, with ``learn_mean``, is
     the generalised least-squares estimate over every sample seen. ``jitter`` and ``max_jitter`` are
-    relative to the outputscale.
+    relative to the outputscale. With ``detail_lengthscale_m`` the covariance is the sum of two kernels
+    of the family, a broad one and a detail one (its share of the variance starts at ``detail_fraction``),
+    both learned.
     """
 
     kernel: KernelName = "matern32"
@@ -73,6 +75,16 @@ class LearningOptions(Options):
     )
     initial_noise_fraction: float = option(
         0.1, 0.0, 1.0, open_low=True, doc="initial noise sd as a fraction of the first batch's sd"
+    )
+    detail_lengthscale_m: float | None = option(
+        None,
+        0.0,
+        1.0e5,
+        open_low=True,
+        doc="set: add a detail kernel of the same family starting at this lengthscale (the sum is learned)",
+    )
+    detail_fraction: float = option(
+        0.05, 0.0, 1.0, open_low=True, doc="the detail kernel's initial share of the first batch's variance"
     )
     jitter: float = option(1e-8, 0.0, 1.0, doc="base diagonal jitter, relative to the outputscale")
     max_jitter: float = option(

@@ -76,7 +76,7 @@ class SGPR(RegressorBase):
         else:
             target = inducing_target(o.inducing_ratio, o.max_inducing, x_all.shape[0], o.inducing_tolerance)
             sel = pivoted_cholesky(
-                x_all - origin, numpy_kernel(h, o.kernel), h.outputscale, target, o.inducing_tolerance,
+                x_all - origin, numpy_kernel(h, o.kernel), h.signal_variance, target, o.inducing_tolerance,
                 o.inducing_floor,
             )  # fmt: skip
             z_b, reason, early = X[torch.as_tensor(sel.indices)], sel.stop_reason, sel.stopped_early

@@ -242,9 +242,10 @@ class StreamingSGP(RegressorBase):
         kern = numpy_kernel(h, o.kernel)
         target = inducing_target(o.inducing_ratio, o.max_inducing, n_seen, o.inducing_tolerance)
         if self._post is None:
-            return pivoted_cholesky(xc, kern, h.outputscale, target, o.inducing_tolerance, o.inducing_floor)
+            variance = h.signal_variance
+            return pivoted_cholesky(xc, kern, variance, target, o.inducing_tolerance, o.inducing_floor)
         return extend_inducing(
-            to_numpy(self._post.z), to_numpy(self._post.L_K), xc, kern, h.outputscale, target,
+            to_numpy(self._post.z), to_numpy(self._post.L_K), xc, kern, h.signal_variance, target,
             o.inducing_tolerance, o.inducing_floor,
         )  # fmt: skip
 

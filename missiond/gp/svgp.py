@@ -20,7 +20,7 @@ from missiond.gp._base import (
 from missiond.gp._types import DTYPE, FloatArray, to_numpy, to_tensor
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
-from missiond.gp.kernel import covariance
+from missiond.gp.kernel import covariance, prior_variance
 from missiond.gp.learning import maximise
 from missiond.gp.linalg import FactorisationError, robust_cholesky, tri_solve
 from missiond.gp.options import SVGPOptions
@@ -78,14 +78,15 @@ class SVGP(RegressorBase):
         kern = numpy_kernel(h, o.kernel)
         target = max(inducing_target(o.inducing_ratio, o.max_inducing, n_seen, None), self._z.shape[0])
         if self._z.shape[0] == 0:
-            return pivoted_cholesky(xc, kern, h.outputscale, target, None, o.inducing_floor)
+            return pivoted_cholesky(xc, kern, h.signal_variance, target, None, o.inducing_floor)
         L, _ = robust_cholesky(
-            to_tensor(kern(self._z, self._z)), h.outputscale, o.jitter, o.max_jitter, "K_uu"
+            to_tensor(kern(self._z, self._z)), h.signal_variance, o.jitter, o.max_jitter, "K_uu"
         )
         # q(v) lives on Z: never drop an old inducing input (target >= |Z| above)
         return extend_inducing(
-            self._z, to_numpy(L), xc, kern, h.outputscale, target, None, o.inducing_floor, force_prefix=True
-        )
+            self._z, to_numpy(L), xc, kern, h.signal_variance, target, None, o.inducing_floor,
+            force_prefix=True,
+        )  # fmt: skip
 
     def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
         """Store the batch, grow Z, take minibatch steps; atomic on failure."""
@@ -135,7 +136,7 @@ class SVGP(RegressorBase):
         self._rng = rng
         return self._report(
             start, n_seen=n, m_inducing=m, bound=float(last) if learned.steps else None,
-            jitter=o.jitter * h_new.outputscale, path="minibatch", learned=learned,
+            jitter=o.jitter * h_new.signal_variance, path="minibatch", learned=learned,
             inducing_stopped_early=sel.stopped_early,
             inducing_stop_reason="fixed" if self._fixed_z is not None else sel.stop_reason,
         )  # fmt: skip
@@ -154,12 +155,13 @@ class SVGP(RegressorBase):
     ) -> torch.Tensor:
         o = self.options
         K_uu = covariance(o.kernel, Z, Z, ls, os)
-        L, _ = robust_cholesky(K_uu, float(os.detach()), o.jitter, o.max_jitter, "K_uu (SVGP)")
+        scale = float(prior_variance(os).detach())
+        L, _ = robust_cholesky(K_uu, scale, o.jitter, o.max_jitter, "K_uu (SVGP)")
         LS = torch.tril(vL)
         A = tri_solve(L, covariance(o.kernel, Z, xb, ls, os))
         mu = A.mT @ vm
         B = LS.mT @ A
-        var = os - (A * A).sum(0) + (B * B).sum(0)
+        var = prior_variance(os) - (A * A).sum(0) + (B * B).sum(0)
         s2 = sd * sd
         ell = -0.5 * _LOG_2PI - torch.log(sd) - 0.5 * ((yb - mu) ** 2 + var) / s2
         diag = torch.diagonal(LS)
@@ -176,14 +178,14 @@ class SVGP(RegressorBase):
         with torch.no_grad():
             Z = to_tensor(self._z)
             K_uu = covariance(o.kernel, Z, Z, ls, os)
-            L, _ = robust_cholesky(K_uu, float(os), o.jitter, o.max_jitter, "K_uu (SVGP)")
+            L, _ = robust_cholesky(K_uu, float(prior_variance(os)), o.jitter, o.max_jitter, "K_uu (SVGP)")
             LS, vm = to_tensor(self._LS), to_tensor(self._m)
             means, variances = [], []
             for i in range(0, pts.shape[0], 4096):
                 A = tri_solve(L, covariance(o.kernel, Z, to_tensor(pts[i : i + 4096] - self._origin), ls, os))
                 B = LS.mT @ A
                 means.append(A.mT @ vm)
-                variances.append((os - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
+                variances.append((prior_variance(os) - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
         if not means:
             return np.zeros(0), np.zeros(0)
         return to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances))

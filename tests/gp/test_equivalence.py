@@ -13,11 +13,15 @@ from missiond.gp import SGPR, ExactGP, ExactGPOptions, Hyperparameters, SGPROpti
 from .conftest import FloatArray, options_for, random_points
 
 
+@pytest.mark.parametrize("detail", [False, True], ids=["one-kernel", "with-detail"])
 @pytest.mark.parametrize("k", [2, 3, 7, 20])
 def test_streaming_in_k_batches_equals_batch_sgpr(
-    k: int, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
+    k: int, detail: bool, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
 ) -> None:
-    """With fixed hyperparameters and fixed Z, k streamed batches give batch SGPR's posterior."""
+    """With fixed hyperparameters and fixed Z, k streamed batches give batch SGPR's posterior (with a
+    detail kernel too: the sum of a broad and a detail covariance)."""
+    if detail:
+        hyper = dataclasses.replace(hyper, detail_lengthscale_m=(2.0, 3.0), detail_outputscale=0.08)
     x, y = batch_data
     z = random_points(40, seed=3)
     xs = random_points(500, seed=4)

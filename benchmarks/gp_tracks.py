@@ -210,16 +210,23 @@ class Model:
     kernel: str
     detail_lengthscale_m: float | None = None
     detail_fraction: float = 0.05
+    initial_lengthscale_m: float = StreamingSGPOptions.initial_lengthscale_m
 
     @classmethod
     def of(cls, options: StreamingSGPOptions) -> Model:
-        return cls(options.kernel, options.detail_lengthscale_m, options.detail_fraction)
+        o = options
+        return cls(o.kernel, o.detail_lengthscale_m, o.detail_fraction, o.initial_lengthscale_m)
 
     @property
     def name(self) -> str:
-        if self.detail_lengthscale_m is None:
-            return self.kernel
-        return f"{self.kernel}+detail{self.detail_lengthscale_m:g}"
+        """The cache key: the kernel, then what differs from the defaults (the likelihood is multimodal:
+        the optimum the exact GP reaches depends on where it starts)."""
+        name = self.kernel
+        if self.detail_lengthscale_m is not None:
+            name += f"+detail{self.detail_lengthscale_m:g}"
+        if self.initial_lengthscale_m != StreamingSGPOptions.initial_lengthscale_m:
+            name += f"-init{self.initial_lengthscale_m:g}"
+        return name
 
 
 def exact_reference(
@@ -262,6 +269,7 @@ def _train_exact(
         kernel=model.kernel,  # type: ignore[arg-type]
         detail_lengthscale_m=model.detail_lengthscale_m,
         detail_fraction=model.detail_fraction,
+        initial_lengthscale_m=model.initial_lengthscale_m,
         optimizer="lbfgs",
         steps_per_update=200,
         convergence_rtol=1e-8,

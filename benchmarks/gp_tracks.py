@@ -209,7 +209,7 @@ class Model:
 
     kernel: str
     detail_lengthscale_m: float | None = None
-    detail_fraction: float = 0.05
+    detail_fraction: float = StreamingSGPOptions.detail_fraction
     initial_lengthscale_m: float = StreamingSGPOptions.initial_lengthscale_m
 
     @classmethod
@@ -224,6 +224,8 @@ class Model:
         name = self.kernel
         if self.detail_lengthscale_m is not None:
             name += f"+detail{self.detail_lengthscale_m:g}"
+            if self.detail_fraction != StreamingSGPOptions.detail_fraction:
+                name += f"x{self.detail_fraction:g}"
         if self.initial_lengthscale_m != StreamingSGPOptions.initial_lengthscale_m:
             name += f"-init{self.initial_lengthscale_m:g}"
         return name

@@ -30,15 +30,18 @@ def initial_hyperparameters(y: FloatArray, options: LearningOptions) -> Hyperpar
     With ``detail_lengthscale_m``, the detail kernel starts there with ``detail_fraction`` of the variance.
     """
     b = options.bounds()
-    var = float(np.var(y)) if y.size > 1 else 0.0
-    var = min(max(var, b.outputscale[0]), b.outputscale[1])
-    sd = min(max(options.initial_noise_fraction * math.sqrt(var), b.noise_sd[0]), b.noise_sd[1])
-    ls = min(max(options.initial_lengthscale_m, b.lengthscale_m[0]), b.lengthscale_m[1])
+    var = _clip(float(np.var(y)) if y.size > 1 else 0.0, b.outputscale)
+    sd = _clip(options.initial_noise_fraction * math.sqrt(var), b.noise_sd)
+    ls = _clip(options.initial_lengthscale_m, b.lengthscale_m)
     if options.detail_lengthscale_m is None:
         return Hyperparameters((ls, ls), var, sd, float(np.mean(y)))
-    dls = min(max(options.detail_lengthscale_m, b.lengthscale_m[0]), b.lengthscale_m[1])
-    dvar = min(max(options.detail_fraction * var, b.outputscale[0]), b.outputscale[1])
+    dls = _clip(options.detail_lengthscale_m, b.lengthscale_m)
+    dvar = _clip(options.detail_fraction * var, b.outputscale)
     return Hyperparameters((ls, ls), var, sd, float(np.mean(y)), (dls, dls), dvar)
+
+
+def _clip(value: float, bounds: tuple[float, float]) -> float:
+    return min(max(value, bounds[0]), bounds[1])
 
 
 def numpy_kernel(h: Hyperparameters, kernel: KernelName = "rbf") -> KernelFn:

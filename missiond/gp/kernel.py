@@ -15,9 +15,8 @@ bathymetry with banks and channels looks like; the benchmark compares their cali
 
 A sum of kernels of the same family (a broad one and a detail one) is passed as a (C, 2) lengthscale and
 a (C,) outputscale: :func:`covariance` adds the components, each with the fused backward pass. A
-single stationary kernel learns one scale for the whole window: the detail component holds the
-few-metre structure next to the track that the broad one smooths over, so the variance there is not
-near zero.
+single stationary kernel learns one scale for the whole window; the detail component holds structure
+of a few tens of metres under a broad slope, which the broad one smooths over.
 """
 
 from __future__ import annotations

@@ -11,7 +11,17 @@ log predictive density of the true depth (latent variance).
 The reference is an exact GP with the same kernel and a learned constant mean, trained by L-BFGS to
 convergence on all n samples (warm started from the previous size). It costs minutes at 10,000 samples
 on 2 cores, so its scores and time are cached in ``benchmarks/.cache/`` (gitignored; delete it to
-recompute). StreamingSGP runs with the default options unless ``--set key=value`` says otherwise.
+recompute). StreamingSGP runs with the defaults the daemon gives it unless ``--set key=value`` says
+otherwise: the options' defaults, and the sounder's own noise (0.05 m) as ``sensor_noise_sd``, which the
+daemon takes from its simulated sensor (a real one's datasheet says it). Both models' variances are then
+the field's at a point: the learned noise beyond the sensor's is the bed's texture and stays in the
+interval (the exact GP is rescored with the same split from its cached hyperparameters).
+
+``--null-draws R`` also asks what a correctly specified GP would score: R fields drawn from the exact
+GP's own fitted prior (with its hyperparameters at that size), sounded along the same track with its
+noise and predicted with the true hyperparameters. Their coverage spreads widely on one window (its
+errors are correlated over the lengthscale), so the table shows that spread (5th-95th percentile) and
+how often such a perfect model lands in the goal's band; the summary says how many rows it would miss.
 
 Run: ``.venv/bin/python benchmarks/gp_tracks.py --exact-only`` once (trains and caches the exact GPs, size
 by size over the tracks: minutes at 2,000 samples, about 25 s per L-BFGS evaluation at 10,000 on an
@@ -32,7 +42,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -217,6 +227,16 @@ class Model:
         o = options
         return cls(o.kernel, o.detail_lengthscale_m, o.detail_fraction, o.initial_lengthscale_m)
 
+    def exact_options(self, **fields: Any) -> ExactGPOptions:
+        """The exact GP's options with this covariance (and ``fields``)."""
+        return ExactGPOptions(
+            kernel=self.kernel,  # type: ignore[arg-type]
+            detail_lengthscale_m=self.detail_lengthscale_m,
+            detail_fraction=self.detail_fraction,
+            initial_lengthscale_m=self.initial_lengthscale_m,
+            **fields,
+        )
+
     @property
     def name(self) -> str:
         """The cache key: the kernel, then what differs from the defaults (the likelihood is multimodal:
@@ -232,11 +252,18 @@ class Model:
 
 
 def exact_reference(
-    track: Track, model: Model, up_to: int = SIZES[-1], train: bool = True
+    track: Track,
+    model: Model,
+    up_to: int = SIZES[-1],
+    train: bool = True,
+    sensor_noise_sd: float | None = None,
+    null_draws: int = 0,
 ) -> dict[int, Scores]:
     """The exact GP trained to convergence at each size (warm started), from the cache when there.
 
-    Without ``train``, only the cached sizes are returned.
+    Without ``train``, only the cached sizes are returned. With ``sensor_noise_sd`` the scores are those
+    of the field at a point (the split of the learned noise); with ``null_draws``, ``extra["null"]`` holds
+    the coverage spread of a correctly specified GP (:func:`null_coverage`).
     """
     path = CACHE / f"exact-{track.name}-{model.name}.json"
     cached = json.loads(path.read_text()) if path.is_file() else {}
@@ -253,8 +280,86 @@ def exact_reference(
             path.write_text(json.dumps(cached, indent=1))
         entry = cached[key]
         hyper = entry["hyper"]
-        out[n] = Scores(entry["rmse_m"], entry["coverage"], entry["nlpd"], entry["seconds"], entry)
+        scored = entry
+        if sensor_noise_sd is not None:
+            split = f"split{sensor_noise_sd:g}"
+            if split not in entry:
+                entry[split] = _rescore_exact(x[:n], y[:n], grid, truth, model, hyper, sensor_noise_sd)
+            scored = entry[split]
+        if null_draws:
+            null = f"null{null_draws}-split{sensor_noise_sd}"
+            if null not in entry:
+                entry[null] = null_coverage(x[:n], grid, model, hyper, sensor_noise_sd, null_draws)
+            entry["null"] = entry[null]
+        CACHE.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(cached, indent=1))
+        out[n] = Scores(scored["rmse_m"], scored["coverage"], scored["nlpd"], entry["seconds"], entry)
     return out
+
+
+def _rescore_exact(
+    x: FloatArray,
+    y: FloatArray,
+    grid: FloatArray,
+    truth: FloatArray,
+    model: Model,
+    hyper: dict[str, Any],
+    sensor_noise_sd: float,
+) -> dict[str, Any]:
+    """The cached exact GP's scores with the learned noise split (its hyperparameters, no learning)."""
+    from missiond.gp import Hyperparameters
+
+    options = model.exact_options(sensor_noise_sd=sensor_noise_sd)
+    gp = ExactGP(options, hyperparameters=Hyperparameters.from_dict(hyper), learn_hyperparameters=False)
+    gp.update(x, y, learn=False)
+    return dataclasses.asdict(scores(gp, grid, truth, 0.0))
+
+
+def null_coverage(
+    x: FloatArray,
+    grid: FloatArray,
+    model: Model,
+    hyper: dict[str, Any],
+    sensor_noise_sd: float | None,
+    draws: int,
+    seed: int = 7,
+) -> dict[str, float]:
+    """Coverage a correctly specified GP reaches here: the 5th and 95th percentile over ``draws`` fields.
+
+    Each field is drawn from the prior with ``hyper`` over the samples and the grid (plus the micro-scale
+    part, white, when the noise is split), sounded at ``x`` with the learned noise, and predicted with the
+    same hyperparameters: the best any model can do, so its spread is the metric's own on this window.
+    """
+    from missiond.gp import Hyperparameters
+    from missiond.gp._base import micro_scale_variance
+    from missiond.gp.hyperparameters import tensors
+    from missiond.gp.kernel import KernelName, covariance
+
+    h = Hyperparameters.from_dict(hyper)
+    ls, os, _ = tensors(h)
+    kern = cast(KernelName, model.kernel)
+    rng = np.random.default_rng(seed)
+    n, noise_var, micro = x.shape[0], h.noise_sd**2, micro_scale_variance(h, sensor_noise_sd)
+    with torch.no_grad():
+        X, G = torch.from_numpy(x - x.mean(0)), torch.from_numpy(grid - x.mean(0))
+        P = torch.cat([X, G])
+        K = covariance(kern, P, P, ls, os)
+        K.diagonal().add_(1e-8 * h.signal_variance)
+        f = torch.linalg.cholesky(K) @ torch.from_numpy(rng.standard_normal((P.shape[0], draws)))
+        del K
+        obs = f[:n] + math.sqrt(noise_var) * torch.from_numpy(rng.standard_normal((n, draws)))
+        field = f[n:] + math.sqrt(micro) * torch.from_numpy(rng.standard_normal((G.shape[0], draws)))
+        K_xx = covariance(kern, X, X, ls, os)
+        K_xx.diagonal().add_(noise_var)
+        K_xg = covariance(kern, X, G, ls, os)
+        solved = torch.cholesky_solve(torch.cat([obs, K_xg], 1), torch.linalg.cholesky(K_xx))
+        mean = K_xg.T @ solved[:, :draws]
+        var = (h.signal_variance - (K_xg * solved[:, draws:]).sum(0)).clamp_min(1e-12) + micro
+        inside = (field - mean).abs() <= 1.959964 * var.sqrt()[:, None]
+        coverage = inside.double().mean(0).numpy()
+    q05, q95 = np.quantile(coverage, [0.05, 0.95])
+    in_band = float(np.mean((coverage >= 0.9) & (coverage <= 0.98)))
+    return {"q05": float(q05), "q95": float(q95), "p_in_band": in_band, "draws": draws}
 
 
 def _train_exact(
@@ -267,15 +372,8 @@ def _train_exact(
 ) -> dict[str, Any]:
     from missiond.gp import Hyperparameters
 
-    options = ExactGPOptions(
-        kernel=model.kernel,  # type: ignore[arg-type]
-        detail_lengthscale_m=model.detail_lengthscale_m,
-        detail_fraction=model.detail_fraction,
-        initial_lengthscale_m=model.initial_lengthscale_m,
-        optimizer="lbfgs",
-        steps_per_update=200,
-        convergence_rtol=1e-8,
-        gradient_tol=1e-5,
+    options = model.exact_options(
+        optimizer="lbfgs", steps_per_update=200, convergence_rtol=1e-8, gradient_tol=1e-5
     )
     h0 = None if start is None else Hyperparameters.from_dict(start)
     gp = ExactGP(options, hyperparameters=h0, seed=0)
@@ -316,13 +414,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact-only", action="store_true", help="train and cache the exact GPs only")
     ap.add_argument("--train-exact", action="store_true", help="train the exact GPs missing from the cache")
     ap.add_argument("--max-n", type=int, default=SIZES[-1], help="stop each track at this many samples")
+    ap.add_argument(
+        "--null-draws", type=int, default=0, help="fields drawn to find a correct model's coverage spread"
+    )
     args = ap.parse_args(argv)
     sizes = tuple(n for n in SIZES if n <= args.max_n)
     # one thread: the small per-batch problems gain nothing from two, and on a loaded machine a second
     # spinning BLAS thread makes them several times slower (measured 0.2 s vs 4.7 s for one update)
     torch.set_num_threads(1)
     warnings.simplefilter("ignore", IllConditionedWarning)
-    options = StreamingSGPOptions(**parse_sets(args.set))
+    options = StreamingSGPOptions(**{"sensor_noise_sd": NOISE_SD_M, **parse_sets(args.set)})
     chosen = [t for t in TRACKS if not args.tracks or t.name in args.tracks.split(",")]
     if args.exact_only:  # size by size over the tracks, so that the small sizes are all there first
         for n in SIZES:
@@ -331,20 +432,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"StreamingSGP {Model.of(options).name}, {options.optimizer}, <= {options.steps_per_update} steps, "
           f"rtol {options.convergence_rtol:g}, gtol {options.gradient_tol:g}, "
-          f"learn_mean {options.learn_mean}; "
+          f"learn_mean {options.learn_mean}, sensor_noise_sd {options.sensor_noise_sd}; "
           f"torch {torch.__version__}")  # fmt: skip
     print(ATTRIBUTION)
     head = f"{'track':<14}{'n':>6}{'m':>5}{'RMSE':>8}{'exact':>8}{'ratio':>7}{'cover':>7}{'exact':>7}"
-    print(head + f"{'NLPD':>7}{'exact':>7}{'time s':>8}{'exact s':>9}")
+    null_head = f"{'null 5-95%':>12}{'P(band)':>8}" if args.null_draws else ""
+    print(head + f"{'NLPD':>7}{'exact':>7}{'time s':>8}{'exact s':>9}" + null_head)
+    null_misses: list[float] = []
     ratios: dict[int, list[float]] = {n: [] for n in SIZES}
     failures: list[str] = []
     for track in chosen:
         ours, stats = run_streaming(track, options, sizes)
-        ref = (
-            {}
-            if args.no_exact
-            else exact_reference(track, Model.of(options), up_to=sizes[-1], train=args.train_exact)
-        )
+        ref: dict[int, Scores] = {}
+        if not args.no_exact:
+            model, sensor = Model.of(options), options.sensor_noise_sd
+            ref = exact_reference(track, model, sizes[-1], args.train_exact, sensor, args.null_draws)
         for n in sizes:
             s = ours[n]
             e = ref.get(n)
@@ -353,6 +455,10 @@ def main(argv: list[str] | None = None) -> int:
             row = f"{track.name:<14}{n:>6}{s.extra['m']:>5}{s.rmse_m:>8.3f}"
             row += f"{_f(e, 'rmse_m', 8, 3)}{ratio:>7.2f}{s.coverage:>7.2f}{_f(e, 'coverage', 7, 2)}"
             row += f"{s.nlpd:>7.2f}{_f(e, 'nlpd', 7, 2)}{s.seconds:>8.1f}{_f(e, 'seconds', 9, 1)}"
+            if e is not None and "null" in e.extra:
+                null = e.extra["null"]
+                row += f"{null['q05']:>7.2f}-{null['q95']:.2f}{null['p_in_band']:>8.2f}"
+                null_misses.append(1.0 - null["p_in_band"])
             print(row, flush=True)
             if e is None and not args.no_exact:
                 failures.append(f"{track.name} n={n}: no exact-GP reference in the cache (--train-exact)")
@@ -379,6 +485,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  n = {n:>6}: {gm:.3f}  (worst {max(measured):.2f}, {len(measured)} tracks)")
         if gm > 1.0:
             failures.append(f"n={n}: geometric-mean RMSE ratio {gm:.3f} > 1.0")
+    if null_misses:
+        out_of_band = sum(1 for f in failures if "coverage" in f)
+        print(f"\ncoverage outside [0.9, 0.98]: {out_of_band} of {len(null_misses)} rows; a correctly "
+              f"specified GP would miss {sum(null_misses):.1f} of them on average "
+              f"({args.null_draws} fields per row)")  # fmt: skip
     print("\nGoals:")
     print("  PASS  all" if not failures else "\n".join(f"  FAIL  {f}" for f in failures))
     return 1 if failures else 0

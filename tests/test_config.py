@@ -93,3 +93,23 @@ def test_config_reference_in_readme_is_current(repo_root: Path) -> None:
     """The README's configuration reference is the one generated from the dataclasses."""
     readme = (repo_root / "README.md").read_text()
     assert reference_markdown() in readme, "regenerate: python -m missiond.config README.md"
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("", 0.05),  # the simulated boat's sensor
+        ("[sitl]\nsensor_noise_sd = 0.2\n", 0.2),
+        ('[sensor]\nkind = "virtual"\nnoise_sd = 0.3\n', 0.3),
+        ('[mission]\nvehicle = "mavlink"\n', None),  # a real sensor: unknown unless stated
+        ('[mission]\nvehicle = "mavlink"\n[gp]\nsensor_noise_sd = 0.02\n', 0.02),
+        ("[gp]\nsensor_noise_sd = 0.0\n", 0.0),
+    ],
+)
+def test_config_gp_worker_knows_the_sensor_noise(tmp_path: Path, text: str, expected: float | None) -> None:
+    """The GP worker splits the learned noise with the sensor's own: stated, or the simulated sensor's."""
+    from missiond.mission.mapper import worker_gp_options
+
+    config = load_config(_write(tmp_path, text), environ={})
+    assert worker_gp_options(config).sensor_noise_sd == expected
+    assert worker_gp_options(config).regressor_options().sensor_noise_sd == expected

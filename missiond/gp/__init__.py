@@ -6,7 +6,7 @@ and ``SGPR`` (Titsias 2009) the batch reference. All share the :class:`Regressor
     from missiond.gp import StreamingSGP, StreamingSGPOptions
     gp = StreamingSGP(StreamingSGPOptions(inducing_ratio=0.15, max_inducing=2000), seed=0)
     report = gp.update(x, y)          # x (n, 2) metres, y (n,)
-    mean, var = gp.predict(xs)        # latent mean and variance, float64
+    mean, var = gp.predict(xs)        # the field's mean and variance (no sensor noise), float64
     gp2 = StreamingSGP.from_state_bytes(gp.state_bytes())
 """
 

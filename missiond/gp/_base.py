@@ -71,6 +71,19 @@ def prior_prediction(
     return np.full(n, h.mean), np.full(n, h.signal_variance)
 
 
+def micro_scale_variance(h: Hyperparameters, sensor_noise_sd: float | None) -> float:
+    """The learned noise variance beyond the sensor's own: the field's variation below the kernel's scales.
+
+    Example:
+        >>> h = Hyperparameters((10.0, 10.0), 1.0, 0.05, 0.0)
+        >>> round(micro_scale_variance(h, 0.03), 6), micro_scale_variance(h, None)
+        (0.0016, 0.0)
+    """
+    if sensor_noise_sd is None:
+        return 0.0
+    return max(h.noise_sd**2 - sensor_noise_sd**2, 0.0)
+
+
 def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: float | None) -> int:
     """M for the ratio mode (ceil(ratio * n_seen), capped) or the cap for the tolerance mode."""
     if tolerance is not None:
@@ -149,6 +162,11 @@ class RegressorBase:
     def kernel(self) -> KernelName:
         """The covariance function's name."""
         return self.options.kernel
+
+    def _at_points(self, mean: FloatArray, latent_var: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``predict``'s result: the latent variance plus the micro-scale variance (see the options)."""
+        assert self._hyper is not None
+        return mean, latent_var + micro_scale_variance(self._hyper, self.options.sensor_noise_sd)
 
     def _start(self, x: npt.ArrayLike, y: npt.ArrayLike, learn: bool | None) -> BatchStart:
         """Stopwatch, batch checks, learning switch, starting hyperparameters and the frame's origin."""

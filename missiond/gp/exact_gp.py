@@ -237,9 +237,9 @@ class ExactGP(RegressorBase):
         return _Fit(L, alpha, float(value), j), delta
 
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Latent mean and variance (no noise) at ``xs`` (n, 2) metres."""
+        """Mean and variance of the field (no sensor noise) at ``xs`` (n, 2) metres."""
         if self._x.shape[0] == 0 or self._hyper is None or self._origin is None:
-            return prior_prediction(xs, self._hyper, type(self).__name__)
+            return self._at_points(*prior_prediction(xs, self._hyper, type(self).__name__))
         pts = check_points(xs, "xs", allow_empty=True)
         if self._fit is None:
             self._fit = self._factorise(self._x, self._y, self._origin, self._hyper)[0]
@@ -254,7 +254,7 @@ class ExactGP(RegressorBase):
                 variances.append((prior_variance(os) - (V * V).sum(0)).clamp_min(0.0))
         if not means:
             return np.zeros(0), np.zeros(0)
-        return to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances))
+        return self._at_points(to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances)))
 
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, origin and all data (the factorisation is recomputed on load)."""

@@ -40,6 +40,12 @@ class LearningOptions(Options):
     relative to the outputscale. With ``detail_lengthscale_m`` the covariance is the sum of two kernels
     of the family, a broad one and a detail one (its share of the variance starts at ``detail_fraction``),
     both learned.
+
+    ``sensor_noise_sd`` splits the learned noise (the nugget) in two: the sensor's own noise, known from
+    its datasheet, and the rest, which is the field's own variation below the kernel's scales (the
+    texture of a river bed between two soundings). ``predict`` then gives the variance of the field at a
+    point, the latent's plus that micro-scale variance: a map's interval is a claim about the depth at
+    the point, not about a smoothed surface. Unset, all the noise is the sensor's (the latent variance).
     """
 
     kernel: KernelName = "matern32"
@@ -85,6 +91,12 @@ class LearningOptions(Options):
     )
     detail_fraction: float = option(
         0.05, 0.0, 1.0, open_low=True, doc="the detail kernel's initial share of the first batch's variance"
+    )
+    sensor_noise_sd: float | None = option(
+        None,
+        0.0,
+        1.0e6,
+        doc="set: the sensor's own noise sd (datasheet); learned noise beyond it is the field's, in the map",
     )
     jitter: float = option(1e-8, 0.0, 1.0, doc="base diagonal jitter, relative to the outputscale")
     max_jitter: float = option(

@@ -16,9 +16,10 @@ class Regressor(Protocol):
     """A 2D scalar-field regressor: numpy float64 in and out, synchronous, deterministic.
 
     ``update`` absorbs a batch (x (n, 2) metres, y (n,)) and is atomic: on ValueError the model is
-    unchanged. ``predict`` gives the latent mean and variance (without noise). ``state_bytes`` is a
-    pickle-free snapshot that the class's ``from_state_bytes`` (or :func:`missiond.gp.load_state`)
-    restores exactly, e.g. to run ``update`` in a worker process.
+    unchanged. ``predict`` gives the field's mean and variance at points (without the sensor's
+    noise: the latent's, plus the micro-scale variance when ``sensor_noise_sd`` is set).
+    ``state_bytes`` is a pickle-free snapshot that the class's ``from_state_bytes`` (or
+    :func:`missiond.gp.load_state`) restores exactly, e.g. to run ``update`` in a worker process.
     """
 
     def update(self, x: npt.ArrayLike, y: npt.ArrayLike, *, learn: bool | None = None) -> UpdateReport:
@@ -26,7 +27,7 @@ class Regressor(Protocol):
         ...
 
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Latent mean and variance at ``xs``."""
+        """Mean and variance of the field at ``xs`` (no sensor noise)."""
         ...
 
     def state_bytes(self) -> bytes:

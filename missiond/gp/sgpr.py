@@ -114,16 +114,16 @@ class SGPR(RegressorBase):
         )  # fmt: skip
 
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Latent mean and variance (no noise) at ``xs`` (n, 2) metres."""
+        """Mean and variance of the field (no sensor noise) at ``xs`` (n, 2) metres."""
         if self._fit is None or self._hyper is None or self._origin is None:
-            return prior_prediction(xs, self._hyper, type(self).__name__)
+            return self._at_points(*prior_prediction(xs, self._hyper, type(self).__name__))
         pts = check_points(xs, "xs", allow_empty=True)
         ls, os, _ = tensors(self._hyper)
         with torch.no_grad():
             mean, var = predict(
                 self._fit.post, to_tensor(pts - self._origin), ls, os, kernel=self.options.kernel
             )
-        return to_numpy(mean) + self._hyper.mean, to_numpy(var)
+        return self._at_points(to_numpy(mean) + self._hyper.mean, to_numpy(var))
 
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, origin and all data (the fit is recomputed on load)."""

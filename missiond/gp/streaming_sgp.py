@@ -281,14 +281,14 @@ class StreamingSGP(RegressorBase):
 
     # -- prediction -----------------------------------------------------------------------------
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Latent mean and variance (no noise) at ``xs`` (n, 2) metres, as float64 arrays."""
+        """Mean and variance of the field (no sensor noise) at ``xs`` (n, 2) metres, as float64 arrays."""
         if self._post is None or self._origin is None or self._hyper is None:
-            return prior_prediction(xs, self._hyper, type(self).__name__)
+            return self._at_points(*prior_prediction(xs, self._hyper, type(self).__name__))
         pts = check_points(xs, "xs", allow_empty=True)
         ls, os, _ = tensors(self._hyper)
         with torch.no_grad():
             mean, var = predict(self._post, to_tensor(pts - self._origin), ls, os, kernel=self.options.kernel)
-        return to_numpy(mean) + self._hyper.mean, to_numpy(var)
+        return self._at_points(to_numpy(mean) + self._hyper.mean, to_numpy(var))
 
     # -- state ----------------------------------------------------------------------------------
     def state_bytes(self) -> bytes:

@@ -126,7 +126,9 @@ class SVGP(RegressorBase):
             last = value.detach()
             return value
 
-        learned = maximise(objective, [raw.raw, vm, vL], o, n, optimizer="adam")
+        # fixed hyperparameters get no gradient: pass only q(v), or the step reads a missing gradient
+        params = [raw.raw, vm, vL] if do_learn else [vm, vL]
+        learned = maximise(objective, params, o, n, optimizer="adam")
         h_new = raw.value() if do_learn else h
         L_new = torch.tril(vL.detach())
         if not (torch.isfinite(vm).all() and torch.isfinite(L_new).all()):
@@ -169,9 +171,9 @@ class SVGP(RegressorBase):
         return ell.sum() * (n / xb.shape[0]) - kl
 
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Latent mean and variance (no noise) at ``xs`` (n, 2) metres."""
+        """Mean and variance of the field (no sensor noise) at ``xs`` (n, 2) metres."""
         if self._z.shape[0] == 0 or self._hyper is None or self._origin is None:
-            return prior_prediction(xs, self._hyper, type(self).__name__)
+            return self._at_points(*prior_prediction(xs, self._hyper, type(self).__name__))
         pts = check_points(xs, "xs", allow_empty=True)
         ls, os, _ = tensors(self._hyper)
         o = self.options
@@ -188,7 +190,7 @@ class SVGP(RegressorBase):
                 variances.append((prior_variance(os) - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))
         if not means:
             return np.zeros(0), np.zeros(0)
-        return to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances))
+        return self._at_points(to_numpy(torch.cat(means)) + self._hyper.mean, to_numpy(torch.cat(variances)))
 
     def state_bytes(self) -> bytes:
         """Options, hyperparameters, generator state, all data and q(v)."""

@@ -378,9 +378,25 @@ def inducing_cap(config: MissionConfig) -> int:
 
 
 def worker_gp_options(config: MissionConfig) -> MapperOptions:
-    """The `[gp]` options the worker builds its regressor from: learning and inducing fit the period."""
+    """The `[gp]` options the worker builds its regressor from.
+
+    Learning and inducing fit the period; the sensor's own noise is known when the sensor is simulated.
+    """
     learning = config.gp.at_clock(config.clock.spec.scale)
-    return dataclasses.replace(learning, max_inducing=inducing_cap(config))
+    return dataclasses.replace(
+        learning, max_inducing=inducing_cap(config), sensor_noise_sd=sensor_noise_sd(config)
+    )
+
+
+def sensor_noise_sd(config: MissionConfig) -> float | None:
+    """`gp.sensor_noise_sd`, or unset, the simulated sensor's noise (None for a real sensor: unknown)."""
+    if config.gp.sensor_noise_sd is not None:
+        return config.gp.sensor_noise_sd
+    if config.sensor.kind == "virtual":
+        return config.sensor.noise_sd
+    if config.mission.vehicle == "sitl":
+        return config.sitl.sensor_noise_sd
+    return None
 
 
 def map_npz(belief: Belief, workspace: Workspace, cells: int = 50) -> bytes:

@@ -113,3 +113,20 @@ def test_capped_model_still_covers_new_territory() -> None:
     assert (z.min(axis=1) > 250.0).sum() >= 5
     mean, _ = gp.predict(far[:10])
     np.testing.assert_allclose(mean, synthetic_field(far[:10] - 300.0), atol=0.3)  # measured max 0.15
+
+
+@pytest.mark.parametrize("cls", [StreamingSGP, SGPR, ExactGP, SVGP])
+def test_fixed_hyperparameters_still_fit_the_data(cls: type[Any]) -> None:
+    # SVGP used to hand its frozen hyperparameters to Adam, read their missing gradient as non-finite,
+    # stop at step 0 and stay at the prior
+    from missiond.gp import Hyperparameters
+
+    hyper = Hyperparameters(lengthscale_m=(18.0, 25.0), outputscale=0.8, noise_sd=0.1, mean=-8.0)
+    x = random_points(200, seed=3)
+    y = synthetic_field(x)
+    gp = cls(options_for(cls), hyperparameters=hyper, learn_hyperparameters=False)
+    report = gp.update(x, y)
+    mean, _ = gp.predict(x)
+    assert gp.hyperparameters == hyper
+    assert report.learning_stop_reason != "non_finite"
+    assert np.sqrt(np.mean((mean - y) ** 2)) < 0.5 * np.sqrt(np.mean((hyper.mean - y) ** 2))

@@ -1,0 +1,67 @@
+"""The nugget split: with the sensor's own noise known, the rest of the learned noise is the field's own
+variation below the kernel's scales, and the predicted variance of the field at a point includes it."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from missiond.gp import SGPR, SVGP, ExactGP, Hyperparameters, StreamingSGP
+from missiond.gp._base import micro_scale_variance
+
+from .conftest import FloatArray, options_for, random_points, synthetic_field
+
+MODELS = (StreamingSGP, SGPR, ExactGP, SVGP)
+
+
+@pytest.mark.parametrize("cls", list(MODELS))
+def test_variance_adds_the_noise_beyond_the_sensor(cls: type[Any], hyper: Hyperparameters) -> None:
+    x = random_points(200, seed=3)
+    y = synthetic_field(x)
+    grid = random_points(50, seed=4)
+    variances = {}
+    for sensor in (None, 0.06, 0.2):
+        gp = cls(options_for(cls, sensor_noise_sd=sensor), hyperparameters=hyper, learn_hyperparameters=False)
+        _, prior_var = gp.predict(grid)  # before any data: the prior, split the same way
+        gp.update(x, y)
+        _, variances[sensor] = gp.predict(grid)
+        expected_micro = max(hyper.noise_sd**2 - (sensor or hyper.noise_sd) ** 2, 0.0)
+        np.testing.assert_allclose(prior_var, hyper.signal_variance + expected_micro, rtol=1e-12)
+    # noise sd 0.1 with a 0.06 sensor: 0.01 - 0.0036 of it is the field's; a 0.2 sensor leaves none
+    np.testing.assert_allclose(variances[0.06] - variances[None], 0.0064, rtol=1e-9)
+    np.testing.assert_allclose(variances[0.2], variances[None], rtol=1e-12)
+
+
+def test_micro_scale_variance_is_what_the_sensor_does_not_explain() -> None:
+    h = Hyperparameters((10.0, 10.0), 1.0, 0.05, 0.0)
+    assert micro_scale_variance(h, None) == 0.0
+    assert micro_scale_variance(h, 0.05) == 0.0
+    assert micro_scale_variance(h, 0.0) == pytest.approx(0.0025)
+    assert micro_scale_variance(h, 0.04) == pytest.approx(0.0009)
+
+
+def _textured(x: FloatArray, rng: np.random.Generator, texture_sd: float) -> FloatArray:
+    """A smooth bed plus texture a kernel of metres cannot follow (independent at each point)."""
+    return synthetic_field(x) + texture_sd * rng.standard_normal(x.shape[0])
+
+
+@pytest.mark.parametrize("cls", [StreamingSGP, ExactGP])
+def test_known_sensor_noise_makes_the_interval_honest_on_a_textured_bed(cls: type[Any]) -> None:
+    # a dense track over a bed with 4 cm texture, sounded with 4 cm sensor noise: the learned noise is
+    # both (5.7 cm); the latent interval ignores the texture of the depth it is asked about
+    rng = np.random.default_rng(11)
+    x = random_points(1500, seed=12)
+    y = _textured(x, rng, 0.04) + 0.04 * rng.standard_normal(x.shape[0])
+    cells = random_points(2000, seed=13)
+    truth = _textured(cells, rng, 0.04)
+    coverage = {}
+    for sensor in (None, 0.04):
+        gp = cls(options_for(cls, sensor_noise_sd=sensor), seed=0)
+        for i in range(0, x.shape[0], 300):
+            gp.update(x[i : i + 300], y[i : i + 300])
+        mean, var = gp.predict(cells)
+        coverage[sensor] = float(np.mean(np.abs(truth - mean) <= 1.96 * np.sqrt(var)))
+    assert coverage[None] < 0.85, coverage
+    assert 0.92 <= coverage[0.04] <= 0.99, coverage

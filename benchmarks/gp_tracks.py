@@ -339,7 +339,7 @@ def null_coverage(
     ls, os, _ = tensors(h)
     kern = cast(KernelName, model.kernel)
     rng = np.random.default_rng(seed)
-    n, noise_var, micro = x.shape[0], h.noise_sd**2, micro_scale_variance(h, sensor_noise_sd)
+    n, noise_var, micro = x.shape[0], h.noise_sd**2, micro_scale_variance(h.noise_sd**2, sensor_noise_sd)
     with torch.no_grad():
         X, G = torch.from_numpy(x - x.mean(0)), torch.from_numpy(grid - x.mean(0))
         P = torch.cat([X, G])

@@ -21,7 +21,7 @@ from missiond.geo.frame import Frame
 
 FloatArray = NDArray[np.float64]
 Predict = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
-"""Latent mean and variance at (n, 2) local points, as `missiond.gp.Regressor.predict`."""
+"""Mean and variance of the field at (n, 2) local points, as `missiond.gp.Regressor.predict`."""
 Inside = Callable[[FloatArray], NDArray[np.bool_]]
 """True for each (n, 2) local point the map covers, e.g. `missiond.planning.Workspace.points_free`."""
 

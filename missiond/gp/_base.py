@@ -71,17 +71,16 @@ def prior_prediction(
     return np.full(n, h.mean), np.full(n, h.signal_variance)
 
 
-def micro_scale_variance(h: Hyperparameters, sensor_noise_sd: float | None) -> float:
+def micro_scale_variance(noise_var: float, sensor_noise_sd: float | None) -> float:
     """The learned noise variance beyond the sensor's own: the field's variation below the kernel's scales.
 
     Example:
-        >>> h = Hyperparameters((10.0, 10.0), 1.0, 0.05, 0.0)
-        >>> round(micro_scale_variance(h, 0.03), 6), micro_scale_variance(h, None)
+        >>> round(micro_scale_variance(0.05**2, 0.03), 6), micro_scale_variance(0.05**2, None)
         (0.0016, 0.0)
     """
     if sensor_noise_sd is None:
         return 0.0
-    return max(h.noise_sd**2 - sensor_noise_sd**2, 0.0)
+    return max(noise_var - sensor_noise_sd**2, 0.0)
 
 
 def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: float | None) -> int:
@@ -165,8 +164,16 @@ class RegressorBase:
 
     def _at_points(self, mean: FloatArray, latent_var: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``predict``'s result: the latent variance plus the micro-scale variance (see the options)."""
+        return mean, latent_var + micro_scale_variance(self._noise_variance(), self.options.sensor_noise_sd)
+
+    def _noise_variance(self) -> float:
+        """The learned noise variance the micro-scale part is read from.
+
+        A model that learns the noise from the newest batch alone overrides this with an estimate over
+        every batch.
+        """
         assert self._hyper is not None
-        return mean, latent_var + micro_scale_variance(self._hyper, self.options.sensor_noise_sd)
+        return self._hyper.noise_sd**2
 
     def _start(self, x: npt.ArrayLike, y: npt.ArrayLike, learn: bool | None) -> BatchStart:
         """Stopwatch, batch checks, learning switch, starting hyperparameters and the frame's origin."""

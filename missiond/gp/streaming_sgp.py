@@ -97,6 +97,8 @@ class StreamingSGP(RegressorBase):
         self._mean_q = 0.0  # sum of 1 / s2
         self._n_seen = 0
         self._n_updates = 0
+        # sum over every sample seen of the noise variance its batch learned (see _noise_variance)
+        self._noise_var_sum = 0.0
         # the samples kept raw while warming up (see StreamingSGPOptions.warmup_samples)
         self._warm_x: FloatArray | None = None
         self._warm_y: FloatArray | None = None
@@ -157,7 +159,7 @@ class StreamingSGP(RegressorBase):
         fit, rep = best
         self._post, self._hyper, self._origin = fit._post, fit._hyper, fit._origin
         self._mean_dir, self._mean_r, self._mean_q = fit._mean_dir, fit._mean_r, fit._mean_q
-        self._n_seen = fit._n_seen
+        self._n_seen, self._noise_var_sum = fit._n_seen, fit._noise_var_sum
         self._n_updates += 1
         keep = self._n_seen < self.options.warmup_samples
         self._warm_x, self._warm_y = (xs, ys) if keep else (None, None)
@@ -227,6 +229,7 @@ class StreamingSGP(RegressorBase):
             self._mean_r, self._mean_q = mean_state[1], mean_state[2]
         self._hyper, self._origin = h, origin
         self._n_seen = n_seen
+        self._noise_var_sum += start.x.shape[0] * h.noise_sd**2
         self._n_updates += 1
         return self._report(
             start, n_seen=n_seen, m_inducing=int(post.z.shape[0]), bound=value, jitter=res.jitter,
@@ -279,6 +282,19 @@ class StreamingSGP(RegressorBase):
                 old = OldSummary.of(old.post, with_M=True, mean_direction=old.mean_direction)
             return online_bound(X, Y, z_b, ls, os, sd, old, jit, sel.kept_prefix, kern, mean), "general"
 
+    def _noise_variance(self) -> float:
+        """The noise variance over every batch, weighted by its samples.
+
+        The online bound learns the noise from the newest batch alone (the old data enter only through
+        the summary): 50 samples, so its sd swings by 10-20 % from one batch to the next (0.036-0.061 m
+        under a 0.05 m sounder on a Swan track), and the micro-scale variance, a small difference of
+        two variances, would swing with it. The average over all batches is the exact GP's to 1-2 %.
+        """
+        assert self._hyper is not None
+        if self._n_seen == 0:
+            return self._hyper.noise_sd**2
+        return self._noise_var_sum / self._n_seen
+
     # -- prediction -----------------------------------------------------------------------------
     def predict(self, xs: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Mean and variance of the field (no sensor noise) at ``xs`` (n, 2) metres, as float64 arrays."""
@@ -300,6 +316,7 @@ class StreamingSGP(RegressorBase):
             "k_jitter": None if self._post is None else self._post.k_jitter,
             "mean_r": self._mean_r,
             "mean_q": self._mean_q,
+            "noise_var_sum": self._noise_var_sum,
         }
         arrays: dict[str, npt.NDArray[Any]] = {}
         if self._fixed_z is not None:
@@ -324,6 +341,10 @@ class StreamingSGP(RegressorBase):
         gp = cls(options, inducing_points=arrays.get("fixed_z"), **state_io.restore_keywords(head))
         gp._n_seen, gp._n_updates = int(head["n_seen"]), int(head["n_updates"])
         gp._mean_r, gp._mean_q = float(head["mean_r"]), float(head["mean_q"])
+        if "noise_var_sum" in head:
+            gp._noise_var_sum = float(head["noise_var_sum"])
+        elif gp._hyper is not None:  # a state from before the estimate: the newest batch's for all
+            gp._noise_var_sum = gp._n_seen * gp._hyper.noise_sd**2
         if "mean_dir" in arrays:
             gp._mean_dir = to_tensor(arrays["mean_dir"])
         if "warm_x" in arrays:

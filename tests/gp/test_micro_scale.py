@@ -35,11 +35,12 @@ def test_variance_adds_the_noise_beyond_the_sensor(cls: type[Any], hyper: Hyperp
 
 
 def test_micro_scale_variance_is_what_the_sensor_does_not_explain() -> None:
-    h = Hyperparameters((10.0, 10.0), 1.0, 0.05, 0.0)
-    assert micro_scale_variance(h, None) == 0.0
-    assert micro_scale_variance(h, 0.05) == 0.0
-    assert micro_scale_variance(h, 0.0) == pytest.approx(0.0025)
-    assert micro_scale_variance(h, 0.04) == pytest.approx(0.0009)
+    noise_var = 0.05**2
+    assert micro_scale_variance(noise_var, None) == 0.0
+    assert micro_scale_variance(noise_var, 0.05) == 0.0
+    assert micro_scale_variance(noise_var, 0.06) == 0.0
+    assert micro_scale_variance(noise_var, 0.0) == pytest.approx(0.0025)
+    assert micro_scale_variance(noise_var, 0.04) == pytest.approx(0.0009)
 
 
 def _textured(x: FloatArray, rng: np.random.Generator, texture_sd: float) -> FloatArray:
@@ -65,3 +66,25 @@ def test_known_sensor_noise_makes_the_interval_honest_on_a_textured_bed(cls: typ
         coverage[sensor] = float(np.mean(np.abs(truth - mean) <= 1.96 * np.sqrt(var)))
     assert coverage[None] < 0.85, coverage
     assert 0.92 <= coverage[0.04] <= 0.99, coverage
+
+
+def test_streaming_reads_the_micro_scale_from_the_noise_of_every_batch() -> None:
+    # the online bound learns the noise from the newest batch alone; the split uses the average over
+    # all batches, weighted by their samples, and a restored model keeps it
+    rng = np.random.default_rng(21)
+    x = random_points(1200, seed=22)
+    y = _textured(x, rng, 0.04) + 0.04 * rng.standard_normal(x.shape[0])
+    options = options_for(StreamingSGP, sensor_noise_sd=0.04, warmup_samples=0)
+    gp, weighted = StreamingSGP(options), 0.0
+    for i in range(0, x.shape[0], 100):
+        report = gp.update(x[i : i + 100], y[i : i + 100])
+        weighted += report.n_batch * report.hyperparameters.noise_sd**2
+    latent = StreamingSGP.from_state_bytes(gp.state_bytes())
+    latent.options = options_for(StreamingSGP, warmup_samples=0)  # the same model, the split off
+    cells = random_points(30, seed=23)
+    _, var = gp.predict(cells)
+    _, latent_var = latent.predict(cells)
+    assert weighted / x.shape[0] - 0.04**2 > 1e-3  # the texture's 0.0016, roughly
+    np.testing.assert_allclose(var - latent_var, weighted / x.shape[0] - 0.04**2, rtol=1e-9)
+    restored = StreamingSGP.from_state_bytes(gp.state_bytes())
+    np.testing.assert_array_equal(restored.predict(cells)[1], var)

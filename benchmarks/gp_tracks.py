@@ -453,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
             ratio = float("nan") if e is None else s.rmse_m / e.rmse_m
             ratios[n].append(ratio)
             row = f"{track.name:<14}{n:>6}{s.extra['m']:>5}{s.rmse_m:>8.3f}"
-            row += f"{_f(e, 'rmse_m', 8, 3)}{ratio:>7.2f}{s.coverage:>7.2f}{_f(e, 'coverage', 7, 2)}"
+            row += f"{_f(e, 'rmse_m', 8, 3)}{ratio:>7.2f}{s.coverage:>7.3f}{_f(e, 'coverage', 7, 3)}"
             row += f"{s.nlpd:>7.2f}{_f(e, 'nlpd', 7, 2)}{s.seconds:>8.1f}{_f(e, 'seconds', 9, 1)}"
             if e is not None and "null" in e.extra:
                 null = e.extra["null"]
@@ -466,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
                 if ratio > 1.15:
                     failures.append(f"{track.name} n={n}: RMSE ratio {ratio:.2f} > 1.15")
                 if not 0.9 <= s.coverage <= 0.98:
-                    failures.append(f"{track.name} n={n}: coverage {s.coverage:.2f} not in [0.9, 0.98]")
+                    failures.append(f"{track.name} n={n}: coverage {s.coverage:.3f} not in [0.9, 0.98]")
                 if s.seconds >= e.seconds:
                     failures.append(f"{track.name} n={n}: {s.seconds:.0f} s is not below the exact GP's")
         print(f"  {track.name}: steps/update {stats['mean_steps']:.1f}, stops {stats['stop_reasons']}, "

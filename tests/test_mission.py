@@ -117,6 +117,8 @@ async def test_mission_maps_serves_queries_and_survives_a_killed_worker(tmp_path
     assert summary["samples_pending"] == 0
     assert summary["replans"] >= 2
     assert summary["travelled_m"] > 200.0
+    # the simulated sounder's noise is known: the learned noise beyond it is the field's, in the variance
+    assert summary["hyperparameters"]["micro_scale_sd"] >= 0.0
     # ~390 m of track over the 100 m field (values: std 2.75 m): RMSE measured 0.6-2.9 in eight runs on a
     # loaded machine; a map that learned nothing scores about 4. The map must also beat its early self.
     assert summary["rmse"] < 3.2, summary["rmse"]

@@ -162,6 +162,16 @@ class RegressorBase:
         """The covariance function's name."""
         return self.options.kernel
 
+    @property
+    def micro_scale_sd(self) -> float | None:
+        """The sd of the field's own variation below the kernel's scales, which ``predict`` includes.
+
+        None without ``sensor_noise_sd`` (unknown) or before any data.
+        """
+        if self.options.sensor_noise_sd is None or self._hyper is None:
+            return None
+        return math.sqrt(micro_scale_variance(self._noise_variance(), self.options.sensor_noise_sd))
+
     def _at_points(self, mean: FloatArray, latent_var: FloatArray) -> tuple[FloatArray, FloatArray]:
         """``predict``'s result: the latent variance plus the micro-scale variance (see the options)."""
         return mean, latent_var + micro_scale_variance(self._noise_variance(), self.options.sensor_noise_sd)

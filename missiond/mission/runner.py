@@ -690,6 +690,8 @@ class MissionRunner:
         hyperparameters = belief.model.hyperparameters
         depth = self._sensor_name() == "depth"
         learned = asdict(hyperparameters) if is_dataclass(hyperparameters) else {}
+        if learned:  # the bed's texture sd the variance layer includes (None: the sensor's noise unknown)
+            learned["micro_scale_sd"] = getattr(belief.model, "micro_scale_sd", None)
         metadata = MapMetadata(
             method=SURVEY_METHODS.get(self.config.gp.model, self.config.gp.model),
             model=self.config.gp.model,

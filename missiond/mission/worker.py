@@ -57,7 +57,7 @@ class WorkerReply:
     seconds: float = 0.0
     n_batch: int = 0
     m_inducing: int = 0
-    hyperparameters: dict[str, float] = dataclasses.field(default_factory=dict)
+    hyperparameters: dict[str, Any] = dataclasses.field(default_factory=dict)
     pid: int = 0
     learned_ids: list[int] = dataclasses.field(default_factory=list)
     """Every batch this worker has learned since its checkpoint (its state includes them all)."""
@@ -213,6 +213,14 @@ def _warm_up(regressor: Any) -> None:
         logger.debug("warm-up update failed (harmless): %s", exc)
 
 
+def _hyperparameters(regressor: Any) -> dict[str, Any]:
+    """The learned values for the status, and the bed's texture sd the map's variance includes."""
+    hyper = regressor.hyperparameters
+    if hyper is None:
+        return {}
+    return {**dataclasses.asdict(hyper), "micro_scale_sd": regressor.micro_scale_sd}
+
+
 def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.float64]) -> WorkerReply:
     """One update, atomic: on failure the model is unchanged and the reply says why."""
     began = time.monotonic()
@@ -221,14 +229,13 @@ def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         logger.warning("GP update of batch %d (%d samples) failed: %s", batch_id, len(y), exc)
         return WorkerReply(batch_id, ok=False, error=str(exc)[:500], pid=os.getpid())
-    hyper = regressor.hyperparameters
     return WorkerReply(
         batch_id,
         ok=True,
         seconds=time.monotonic() - began,
         n_batch=len(y),
         m_inducing=int(report.m_inducing),
-        hyperparameters=dataclasses.asdict(hyper) if hyper is not None else {},
+        hyperparameters=_hyperparameters(regressor),
         pid=os.getpid(),
         state=regressor.state_bytes(),
     )

@@ -133,6 +133,7 @@ def test_mission_netcdf_and_track(mission: tuple[Path, Frame]) -> None:
         assert ds.attrs["Conventions"] == "CF-1.8"
         assert ds.attrs["gp_model"] == "streaming"
         assert "gp_noise_sd" in ds.attrs
+        assert ds.attrs["gp_micro_scale_sd"] >= 0.0  # the simulated sounder's noise is known
         assert ds.sizes["sample"] > 50
     document = json.loads((state / "track.geojson").read_text())
     kinds = [feature["properties"]["kind"] for feature in document["features"]]

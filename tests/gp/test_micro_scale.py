@@ -88,3 +88,14 @@ def test_streaming_reads_the_micro_scale_from_the_noise_of_every_batch() -> None
     np.testing.assert_allclose(var - latent_var, weighted / x.shape[0] - 0.04**2, rtol=1e-9)
     restored = StreamingSGP.from_state_bytes(gp.state_bytes())
     np.testing.assert_array_equal(restored.predict(cells)[1], var)
+
+
+def test_micro_scale_sd_says_what_the_variance_includes(hyper: Hyperparameters) -> None:
+    x = random_points(100, seed=5)
+    fixed: dict[str, Any] = {"hyperparameters": hyper, "learn_hyperparameters": False}
+    known = ExactGP(options_for(ExactGP, sensor_noise_sd=0.06), **fixed)
+    unknown = ExactGP(options_for(ExactGP), **fixed)
+    assert known.micro_scale_sd == pytest.approx(0.08)  # sqrt(0.1^2 - 0.06^2)
+    assert unknown.micro_scale_sd is None
+    known.update(x, synthetic_field(x))
+    assert known.micro_scale_sd == pytest.approx(0.08)

@@ -16,6 +16,7 @@ The wire format is `.npz` bytes (no pickle): easy to read from any zenoh client.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -141,6 +142,7 @@ def worker_main(spec: WorkerSpec) -> None:
     from missiond.logs import configure_logging
 
     configure_logging(spec.log_level, "json" if spec.log_format == "json" else "text")
+    _yield_to_the_daemon()
     import torch
     import zenoh
 
@@ -211,6 +213,18 @@ def _warm_up(regressor: Any) -> None:
         regressor.state_bytes()
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         logger.debug("warm-up update failed (harmless): %s", exc)
+
+
+WORKER_NICENESS = 10
+"""The worker trains in batches; the daemon's loop, the planner and the SITL answer deadlines. On two shared
+cores a worker (re)starting (importing torch, ~3 wall s) starved the planner until the boat reached the
+end of its route."""
+
+
+def _yield_to_the_daemon() -> None:
+    """Lower this process's CPU priority (never fatal: a container may forbid it)."""
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)
 
 
 def _hyperparameters(regressor: Any) -> dict[str, Any]:

@@ -64,6 +64,10 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
 
             ready = await asyncio.wait_for(replies.get(), 120)
             assert (ready.kind, ready.batch_id, ready.pid) == ("ready", 1, process.pid)
+            # batch training yields the CPU to the daemon's deadlines (loop, planner, SITL)
+            ours = os.getpriority(os.PRIO_PROCESS, 0)
+            assert process.pid is not None
+            assert os.getpriority(os.PRIO_PROCESS, process.pid) == min(ours + 10, 19)
             bus.put(KEYS.gp_batch, encode_batch(_batch(2, 30)), must_arrive=True)
             bus.put(KEYS.gp_batch, encode_batch(_batch(1, 30)), must_arrive=True)
             first, second = await next_batch_reply(), await next_batch_reply()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -81,6 +82,17 @@ def micro_scale_variance(noise_var: float, sensor_noise_sd: float | None) -> flo
     if sensor_noise_sd is None:
         return 0.0
     return max(noise_var - sensor_noise_sd**2, 0.0)
+
+
+def learned_values(model: Any) -> dict[str, Any]:
+    """A regressor's hyperparameters as plain values, with the texture sd its variance includes.
+
+    For the status and the map files' attributes; empty before any data.
+    """
+    hyper = getattr(model, "hyperparameters", None)
+    if not isinstance(hyper, Hyperparameters):
+        return {}
+    return {**dataclasses.asdict(hyper), "micro_scale_sd": getattr(model, "micro_scale_sd", None)}
 
 
 def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: float | None) -> int:

@@ -20,6 +20,14 @@ def _positive(name: str, value: float) -> float:
     return v
 
 
+def _positive_pair(name: str, pair: tuple[float, float]) -> tuple[float, float]:
+    """An (x, y) pair of positive finite floats."""
+    values = tuple(pair)
+    if len(values) != 2:
+        raise ValueError(f"{name} must have two entries (x, y); got {pair!r}")
+    return _positive(f"{name}[0]", values[0]), _positive(f"{name}[1]", values[1])
+
+
 def _interval(name: str, pair: tuple[float, float]) -> tuple[float, float]:
     if len(pair) != 2:
         raise ValueError(f"{name} must be a (lower, upper) pair; got {pair!r}")
@@ -53,14 +61,7 @@ class Hyperparameters:
     detail_outputscale: float | None = None
 
     def __post_init__(self) -> None:
-        ls = tuple(self.lengthscale_m)
-        if len(ls) != 2:
-            raise ValueError(f"lengthscale_m must have two entries (x, y); got {self.lengthscale_m!r}")
-        object.__setattr__(
-            self,
-            "lengthscale_m",
-            (_positive("lengthscale_m[0]", ls[0]), _positive("lengthscale_m[1]", ls[1])),
-        )
+        object.__setattr__(self, "lengthscale_m", _positive_pair("lengthscale_m", self.lengthscale_m))
         object.__setattr__(self, "outputscale", _positive("outputscale", self.outputscale))
         object.__setattr__(self, "noise_sd", _positive("noise_sd", self.noise_sd))
         mean = float(self.mean)
@@ -77,14 +78,8 @@ class Hyperparameters:
             )
         if self.detail_lengthscale_m is None:
             return
-        dls = tuple(self.detail_lengthscale_m)
-        if len(dls) != 2:
-            raise ValueError(f"detail_lengthscale_m must have two entries (x, y); got {dls!r}")
-        object.__setattr__(
-            self,
-            "detail_lengthscale_m",
-            (_positive("detail_lengthscale_m[0]", dls[0]), _positive("detail_lengthscale_m[1]", dls[1])),
-        )
+        dls = _positive_pair("detail_lengthscale_m", self.detail_lengthscale_m)
+        object.__setattr__(self, "detail_lengthscale_m", dls)
         object.__setattr__(
             self, "detail_outputscale", _positive("detail_outputscale", float(self.detail_outputscale or 0))
         )

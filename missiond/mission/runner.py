@@ -20,7 +20,7 @@ import signal
 import time
 from collections import Counter
 from contextlib import AsyncExitStack
-from dataclasses import asdict, is_dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -687,11 +687,10 @@ class MissionRunner:
 
     def _write_survey(self, belief: Belief) -> None:
         """map.tif, map.nc and track.geojson beside samples.csv; a failure is logged, never fatal."""
-        hyperparameters = belief.model.hyperparameters
+        from missiond.gp._base import learned_values
+
         depth = self._sensor_name() == "depth"
-        learned = asdict(hyperparameters) if is_dataclass(hyperparameters) else {}
-        if learned:  # the bed's texture sd the variance layer includes (None: the sensor's noise unknown)
-            learned["micro_scale_sd"] = getattr(belief.model, "micro_scale_sd", None)
+        learned = learned_values(belief.model)  # with the texture sd the variance layer includes
         metadata = MapMetadata(
             method=SURVEY_METHODS.get(self.config.gp.model, self.config.gp.model),
             model=self.config.gp.model,

@@ -227,16 +227,10 @@ def _yield_to_the_daemon() -> None:
         os.nice(WORKER_NICENESS)
 
 
-def _hyperparameters(regressor: Any) -> dict[str, Any]:
-    """The learned values for the status, and the bed's texture sd the map's variance includes."""
-    hyper = regressor.hyperparameters
-    if hyper is None:
-        return {}
-    return {**dataclasses.asdict(hyper), "micro_scale_sd": regressor.micro_scale_sd}
-
-
 def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.float64]) -> WorkerReply:
     """One update, atomic: on failure the model is unchanged and the reply says why."""
+    from missiond.gp._base import learned_values
+
     began = time.monotonic()
     try:
         report = regressor.update(x, y)
@@ -249,7 +243,7 @@ def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.
         seconds=time.monotonic() - began,
         n_batch=len(y),
         m_inducing=int(report.m_inducing),
-        hyperparameters=_hyperparameters(regressor),
+        hyperparameters=learned_values(regressor),
         pid=os.getpid(),
         state=regressor.state_bytes(),
     )

@@ -5,8 +5,8 @@ waypoints on water (legs never cross land), one batch every 10 s (50 samples), i
 ``melville-1km-2m.npz`` (three 200 m windows, all water) or ``melville-2km-4m.npz`` (three 200 m windows
 across the shoreline: NaN cells are land, avoided by the boat and left out of the scores). At 2,000, 5,000 and
 10,000 samples it scores, on a 50 x 50 grid of the window's water cells: RMSE of the posterior mean, the
-share of cells whose true depth lies in the 95 % interval of the latent posterior, and the mean negative
-log predictive density of the true depth (latent variance).
+share of cells whose true depth lies in the 95 % interval of the depth there, and the mean negative log
+predictive density of the true depth (both from the model's ``predict`` variance, see below).
 
 The reference is an exact GP with the same kernel and a learned constant mean, trained by L-BFGS to
 convergence on all n samples (warm started from the previous size). It costs minutes at 10,000 samples
@@ -270,30 +270,34 @@ def exact_reference(
     x, y, grid, truth = track_data(track)
     out: dict[int, Scores] = {}
     hyper = None
+    changed = False
     for n in (n for n in SIZES if n <= up_to):
         key = str(n)
         if key not in cached and not train:
             break
         if key not in cached:
             cached[key] = _train_exact(x[:n], y[:n], grid, truth, model, hyper)
-            CACHE.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(cached, indent=1))
+            changed = True
         entry = cached[key]
         hyper = entry["hyper"]
-        scored = entry
+        scored, extra = entry, dict(entry)
         if sensor_noise_sd is not None:
             split = f"split{sensor_noise_sd:g}"
             if split not in entry:
                 entry[split] = _rescore_exact(x[:n], y[:n], grid, truth, model, hyper, sensor_noise_sd)
+                changed = True
             scored = entry[split]
         if null_draws:
             null = f"null{null_draws}-split{sensor_noise_sd}"
             if null not in entry:
                 entry[null] = null_coverage(x[:n], grid, model, hyper, sensor_noise_sd, null_draws)
-            entry["null"] = entry[null]
-        CACHE.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(cached, indent=1))
-        out[n] = Scores(scored["rmse_m"], scored["coverage"], scored["nlpd"], entry["seconds"], entry)
+                changed = True
+            extra["null"] = entry[null]
+        if changed:  # each new figure is kept as soon as it exists: the 10,000-sample ones cost minutes
+            CACHE.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(cached, indent=1))
+            changed = False
+        out[n] = Scores(scored["rmse_m"], scored["coverage"], scored["nlpd"], entry["seconds"], extra)
     return out
 
 

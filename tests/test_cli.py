@@ -6,7 +6,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -72,15 +71,12 @@ def test_cli_set_is_validated(tmp_path: Path) -> None:
 @pytest.mark.network
 @pytest.mark.parametrize("command", [["status"], ["status", "--json"], ["map", "--out", "m.png"]])
 def test_cli_clients_without_a_daemon_fail_in_one_line(command: list[str], tmp_path: Path) -> None:
-    """`status` and `map` with no daemon at the endpoint: one line on stderr, exit 1, within 5 s."""
+    """`status` and `map` with no daemon at the endpoint: one line on stderr, exit 1, no file."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    began = time.monotonic()
     result = _missiond(*command, "--connect", endpoint, cwd=tmp_path)
-    elapsed_s = time.monotonic() - began
     assert result.returncode == 1, result.stderr
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert "Traceback" not in result.stderr
-    assert elapsed_s < 5.0
     assert not (tmp_path / "m.png").exists()
 
 

@@ -64,7 +64,8 @@ async def test_operator_manual_overrides_until_an_explicit_resume(tmp_path: Path
     try:
         async with daemon(
             tmp_path / "state",
-            mission__duration_s=400.0,
+            # Ended by the test, never by the clock: the mission's own end (HOLD) would race the checks.
+            mission__duration_s=3000.0,
             gcs__url=f"udpout:127.0.0.1:{port}",
         ) as (run, _bus):
             await run.wait_status(lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=90)

@@ -6,8 +6,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from shapely import distance, points
-from shapely.geometry import LineString
+from shapely import affinity, distance, points
+from shapely.geometry import LineString, Polygon
 
 from missiond.gp import ExactGP, Hyperparameters
 from missiond.planning import (
@@ -21,6 +21,7 @@ from missiond.planning import (
     Workspace,
 )
 from missiond.planning.entropy import mean_entropy_along
+from missiond.planning.lawnmower import narrowest_heading_deg
 from missiond.planning.protocol import Planner
 from tests.planning.beliefs import BumpBelief, ConstantBelief
 from tests.planning.conftest import SWAN_NPZ
@@ -121,7 +122,7 @@ def test_lawnmower_fits_its_spacing_to_cover_the_workspace_within_budget(
     planner = Lawnmower(ws)
     path = planner.plan(start, ConstantBelief(1.0), budget_m)
     spacing = planner.last_spacing_m
-    assert 0.75 * budget_m <= path.length_m <= budget_m + 1e-6
+    assert 0.95 * budget_m <= path.length_m <= budget_m + 1e-6
     assert ws.path_free(path.waypoints)
     probes = ws.reachable_from(start).sample_free(np.random.default_rng(1), 500)
     d = distance(LineString(path.waypoints), points(probes))
@@ -131,6 +132,85 @@ def test_lawnmower_fits_its_spacing_to_cover_the_workspace_within_budget(
     lo, hi = path.waypoints.min(axis=0), path.waypoints.max(axis=0)
     assert np.all(lo <= np.array([x0, y0]) + spacing)
     assert np.all(hi >= np.array([x1, y1]) - spacing)
+
+
+def _long_segments(waypoints: np.ndarray, min_m: float) -> np.ndarray:
+    """The unit directions of the segments longer than `min_m` (the lanes, not the turns)."""
+    seg = np.diff(waypoints, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    keep = length > min_m
+    out: np.ndarray = seg[keep] / length[keep, None]
+    return out
+
+
+@pytest.mark.parametrize(("width_m", "height_m"), [(300.0, 120.0), (120.0, 300.0)])
+@pytest.mark.parametrize("budget_m", [700.0, 1333.0, 2900.0])
+def test_lawnmower_on_a_rectangle_spends_the_budget_along_the_longer_side(
+    width_m: float, height_m: float, budget_m: float
+) -> None:
+    """On an open rectangle the fitted survey is exactly the budget long and its lanes run along the longer
+    side, whichever way the rectangle lies."""
+    ws = Workspace(bounds_m=(0, 0, width_m, height_m))
+    planner = Lawnmower(ws)
+    path = planner.plan((10.0, 10.0), ConstantBelief(1.0), budget_m)
+    assert path.length_m == pytest.approx(budget_m, abs=1e-6)
+    assert ws.path_free(path.waypoints)
+    longer = np.array([1.0, 0.0]) if width_m > height_m else np.array([0.0, 1.0])
+    lanes = _long_segments(path.waypoints, 0.5 * max(width_m, height_m))
+    assert len(lanes) >= 2
+    assert np.allclose(np.abs(lanes @ longer), 1.0, atol=1e-9)
+    assert planner.last_heading_deg == (0.0 if width_m > height_m else 90.0)
+
+
+def test_lawnmower_partial_lane_halves_the_last_gap() -> None:
+    """What the full lanes leave is flown as a partial lane midway between the last two lanes, against
+    the direction of the last one."""
+    ws = Workspace(bounds_m=(0, 0, 300, 120))
+    budget_m = 3 * 300.0 + 2 * 40.0 + 20.0 + 100.0  # 3 lanes 40 m apart (4 need 1,295 m), 100 m partial
+    planner = Lawnmower(ws)
+    path = planner.plan((0.0, 20.0), ConstantBelief(1.0), budget_m)
+    assert planner.last_spacing_m == pytest.approx(40.0)
+    assert path.length_m == pytest.approx(budget_m, abs=1e-6)
+    ys = np.round(path.waypoints[:, 1], 6)
+    assert sorted(set(ys.tolist()) - {20.0, 60.0, 100.0}) == [80.0], "lanes at 20, 60, 100; partial at 80"
+    assert path.waypoints[-1, 1] == pytest.approx(80.0)
+    last_lane = path.waypoints[-3] - path.waypoints[-4]
+    partial = path.waypoints[-1] - path.waypoints[-2]
+    assert float(last_lane[0] * partial[0]) < 0.0
+    assert np.linalg.norm(partial) == pytest.approx(100.0)
+
+
+def test_lawnmower_spends_the_budget_where_land_cuts_the_lanes(synthetic_ws: Workspace) -> None:
+    """With obstacles and with the Swan shore cutting lanes the survey is collision-free and spends at
+    least 95 % of the budget, at every budget tried."""
+    swan = _swan_window_with_land()
+    cases = [(synthetic_ws, (5.0, 5.0), b) for b in (350.0, 800.0, 1700.0)]
+    start = swan.sample_free(np.random.default_rng(0), 1)[0]
+    cases += [(swan, start, b) for b in (1960.0, 3100.0)]
+    for ws, where, budget_m in cases:
+        path = Lawnmower(ws).plan(where, ConstantBelief(1.0), budget_m)
+        assert ws.path_free(path.waypoints), budget_m
+        assert 0.95 * budget_m <= path.length_m <= budget_m + 1e-6, (budget_m, path.length_m)
+
+
+def test_lawnmower_is_deterministic(synthetic_ws: Workspace) -> None:
+    """Two planners, or one after reset(), give the same survey to the bit, whatever the seed."""
+    a = Lawnmower(synthetic_ws, LawnmowerOptions(seed=1))
+    b = Lawnmower(synthetic_ws, LawnmowerOptions(seed=2))
+    first = a.plan((5.0, 5.0), ConstantBelief(1.0), 900.0).waypoints
+    assert np.array_equal(first, b.plan((5.0, 5.0), BumpBelief((70, 30)), 900.0).waypoints)
+    a.reset()
+    assert np.array_equal(first, a.plan((5.0, 5.0), ConstantBelief(1.0), 900.0).waypoints)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 20.0, 90.0, 135.0])
+def test_narrowest_heading_is_the_longer_side_of_a_rotated_rectangle(angle_deg: float) -> None:
+    """A 200 m x 50 m rectangle turned by the angle is narrowest across its long side's direction; a
+    square's tie goes to the x axis."""
+    rect = affinity.rotate(Polygon([(0, 0), (200, 0), (200, 50), (0, 50)]), angle_deg, origin=(0, 0))
+    assert narrowest_heading_deg(rect) == pytest.approx(angle_deg % 180.0, abs=1e-6)
+    square = affinity.rotate(Polygon([(0, 0), (80, 0), (80, 80), (0, 80)]), 90.0, origin=(0, 0))
+    assert narrowest_heading_deg(square) == pytest.approx(0.0, abs=1e-6)
 
 
 def test_lawnmower_fixed_narrow_spacing_covers_only_a_corner_of_a_large_window() -> None:

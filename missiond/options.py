@@ -20,8 +20,10 @@ import dataclasses
 import math
 from typing import Any
 
+from missiond.errors import MissiondError
 
-class InvalidOptionError(ValueError):
+
+class InvalidOptionError(MissiondError, ValueError):
     """An option value is out of range or inconsistent with another; `name` is the field's name."""
 
     def __init__(self, name: str, problem: str) -> None:

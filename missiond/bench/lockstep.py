@@ -14,6 +14,7 @@ from collections.abc import Awaitable
 from typing import TypeVar
 
 from missiond.clock import LockstepClock
+from missiond.errors import MissiondError
 from missiond.sitl import SitlServer
 
 T = TypeVar("T")
@@ -22,7 +23,7 @@ SETTLE_ITERATIONS = 6
 """Event-loop passes after each half-step: reader callbacks, fan-out queues and their consumers."""
 
 
-class StuckError(RuntimeError):
+class StuckError(MissiondError, RuntimeError):
     """An awaited operation did not finish within its mission-time limit."""
 
 

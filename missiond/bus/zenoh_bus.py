@@ -25,6 +25,7 @@ from typing import Any, Self
 import zenoh
 
 from missiond.bus.options import ZenohOptions
+from missiond.errors import MissiondError
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ class Reply:
     payload: bytes
 
 
-class QueryRejectedError(Exception):
+class QueryRejectedError(MissiondError):
     """A query the daemon refuses (malformed selector, unknown command): answered with `reply_err`."""
 
     def __init__(self, reason: str) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from missiond.errors import MissiondError
 
-class GeoDataError(ValueError):
+
+class GeoDataError(MissiondError, ValueError):
     """A raster, fence or CRS that cannot be used; `str(error)` is one line naming `key` and the problem.
 
     It has the fields of `missiond.config.ConfigError` (`key`, `problem`), so whoever builds the mission

@@ -6,12 +6,14 @@ import warnings
 
 import torch
 
+from missiond.errors import MissiondError
+
 
 class IllConditionedWarning(RuntimeWarning):
     """A covariance matrix needed more diagonal jitter than the configured base to factorise."""
 
 
-class FactorisationError(ValueError):
+class FactorisationError(MissiondError, ValueError):
     """A matrix could not be factorised even with the largest allowed jitter (or was not finite)."""
 
 

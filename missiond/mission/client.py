@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from missiond.bus.options import ZenohOptions
+from missiond.errors import MissiondError
 
 if TYPE_CHECKING:
     from missiond.geo import Frame
@@ -26,7 +27,7 @@ if TYPE_CHECKING:
 QUERY_TIMEOUT_S = 3.0
 
 
-class ClientError(Exception):
+class ClientError(MissiondError):
     """The daemon is not there, or answered with an error; the message is one line."""
 
 

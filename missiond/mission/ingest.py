@@ -23,6 +23,7 @@ from typing import Any
 
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
+from missiond.errors import MissiondError
 from missiond.mission.samples import Reading, Sample, SampleLedger
 from missiond.vehicle.geodesy import LocalFrame
 from missiond.vehicle.link import MavlinkLink
@@ -32,7 +33,7 @@ logger = logging.getLogger(__name__)
 _SOURCE_CHARS = 32
 
 
-class PayloadError(ValueError):
+class PayloadError(MissiondError, ValueError):
     """A `sensor` payload that is not a reading; `reason` is the rejection counter's name."""
 
     def __init__(self, reason: str, detail: str) -> None:

@@ -24,6 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from missiond.errors import MissiondError
 from missiond.field.types import Bounds
 from missiond.gp import Regressor
 from missiond.planning.entropy import entropy_from_variance
@@ -36,7 +37,7 @@ RENDER_WAIT_S = 5.0
 RES_RANGE = (2, 1000)
 
 
-class MapSelectorError(ValueError):
+class MapSelectorError(MissiondError, ValueError):
     """A malformed `map` selector; the message names the parameter."""
 
 

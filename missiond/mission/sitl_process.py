@@ -19,6 +19,7 @@ from typing import Self
 
 from missiond.config import ConfigError, MissionConfig
 from missiond.config.loader import write_resolved
+from missiond.errors import MissiondError
 from missiond.mission.world import build_field, build_frame
 from missiond.sitl.command import READY_LINE, SitlClockError, serve
 
@@ -30,7 +31,7 @@ READY_TIMEOUT_S = 300.0
 waited in full when the child fails (its exit ends the wait)."""
 
 
-class SitlStartError(RuntimeError):
+class SitlStartError(MissiondError, RuntimeError):
     """The SITL child exited, or never said it was ready."""
 
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from missiond.errors import MissiondError
 from missiond.mission.samples import Sample
 
 DATABASE = "mission.sqlite"
@@ -48,7 +49,7 @@ CREATE TABLE IF NOT EXISTS events (
 """
 
 
-class StateDirError(Exception):
+class StateDirError(MissiondError):
     """The state directory cannot be used as asked (unfinished mission without --resume, unwritable)."""
 
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from missiond.errors import MissiondError
 
-class PlanningError(ValueError):
+
+class PlanningError(MissiondError, ValueError):
     """A plan request that cannot be served: a start in an obstacle, no free space, a NaN belief.
 
     `point_m` is the offending position when there is one and `nearest_free_m` the closest free point

@@ -21,6 +21,7 @@ import os
 import signal
 
 from missiond.clock import ClockSpec, make_clock
+from missiond.errors import MissiondError
 from missiond.field.types import ScalarField
 from missiond.sitl.options import SitlOptions, VesselOptions
 from missiond.sitl.server import SitlServer
@@ -33,7 +34,7 @@ PARENT_POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1
 
 
-class SitlClockError(ValueError):
+class SitlClockError(MissiondError, ValueError):
     """The clock cannot drive a SITL process (lockstep needs an in-process driver)."""
 
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from missiond.errors import MissiondError
 
-class VehicleError(Exception):
+
+class VehicleError(MissiondError):
     """Base of every error the vehicle package raises."""
 
 

@@ -13,16 +13,16 @@ from dataclasses import dataclass
 
 from missiond.bus.options import ZenohOptions
 from missiond.clock import ClockOptions
+from missiond.config.mission_options import MissionOptions
 from missiond.field.options import FieldOptions
 from missiond.geo.options import FrameOptions
 from missiond.gp.options import MapperOptions
 from missiond.logs import LoggingOptions
-from missiond.mission.options import MissionOptions
-from missiond.mission.sensor_options import SensorOptions
 from missiond.planning.planner_options import PlannerOptions
 from missiond.planning.workspace_options import WorkspaceOptions
 from missiond.sitl.options import SitlOptions, VesselOptions
 from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
+from missiond.vehicle.sensor_options import SensorOptions
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,6 @@
 """The mission: wires the GP, the planner, the vehicle link, the GCS and zenoh into one run.
 
-The runner is imported lazily: the config loader reads `missiond.mission.options` without loading the
-vehicle link, zenoh or torch.
+The runner is imported lazily: importing `missiond.mission` loads neither the vehicle link, zenoh nor torch.
 """
 
 from __future__ import annotations

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from missiond.field.types import ScalarField
-from missiond.mission.sensor_options import SensorOptions
 from missiond.vehicle.link import PositionFix, SensorReading
+from missiond.vehicle.sensor_options import SensorOptions
 
 logger = logging.getLogger(__name__)
 

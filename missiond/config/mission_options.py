@@ -1,4 +1,8 @@
-"""The `[mission]` table: what the boat is, how long it works, where the mission keeps its state."""
+"""The `[mission]` table: what the boat is, how long it works, where the mission keeps its state.
+
+The daemon's own table, declared in the config package because it sits below `missiond.mission`: the
+config must not import the mission it configures (tests/test_layering.py).
+"""
 
 from __future__ import annotations
 

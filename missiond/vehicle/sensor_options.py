@@ -1,4 +1,8 @@
-"""The `[sensor]` table: where the mapped readings come from, and which values are valid."""
+"""The `[sensor]` table: where the mapped readings come from, and which values are valid.
+
+Beside the vehicle: the readings are the vehicle's (its autopilot's, or the virtual sensor's at its
+fixes). The config package reads this table, so it imports nothing but `missiond.options`.
+"""
 
 from __future__ import annotations
 

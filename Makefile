@@ -7,7 +7,7 @@ CONFIG ?= configs/default.toml
 # The versions the tests ran on: every install goes through it, so a fresh machine gets the same set.
 CONSTRAINTS := constraints.txt
 
-.PHONY: run test lint typecheck unit bench clean
+.PHONY: run test test-fast lint typecheck unit bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,10 @@ unit: $(STAMP)
 	$(BIN)/pytest
 
 test: lint typecheck unit
+
+# The inner loop: no real processes or sockets, nothing slow (a minute or two).
+test-fast: $(STAMP)
+	$(BIN)/pytest -m "not slow and not network" -q
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_gp.py

@@ -159,8 +159,14 @@ def check_mavlink_url(key: str, url: str) -> list[str]:
 
 
 def check_port_free(key: str, host: str, port: int, kind: socket.SocketKind) -> None:
-    """Bind HOST:PORT once and release it: a port in use or an address not on this machine is an error."""
+    """Bind HOST:PORT once and release it: a port in use or an address not on this machine is an error.
+
+    A TCP probe binds the way a server does (SO_REUSEADDR): the connections of a daemon that just stopped
+    linger in TIME_WAIT for a minute, which the server's own bind ignores and a bare probe would not.
+    """
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, kind) as probe:
+        if kind == socket.SOCK_STREAM:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             probe.bind((host, port))
         except OSError as exc:

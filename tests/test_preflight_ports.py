@@ -29,9 +29,8 @@ def _port_in_time_wait() -> int:
 def test_a_port_left_in_time_wait_by_a_stopped_server_is_free() -> None:
     """A restart right after a stop (a client was connected) passes the check, as the server's bind would."""
     port = _port_in_time_wait()
-    with pytest.raises(OSError):  # a bare bind, the old probe, is refused here
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as bare:
-            bare.bind(("127.0.0.1", port))
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as bare, pytest.raises(OSError):
+        bare.bind(("127.0.0.1", port))  # a bare bind, the old probe, is refused here
     check_port_free("zenoh.listen", "127.0.0.1", port, socket.SOCK_STREAM)
 
 

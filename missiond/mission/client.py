@@ -153,7 +153,7 @@ def write_map(grid_npz: bytes, path: dict[str, Any], out: Path, frame: Frame | N
         out.write_text(json.dumps(body).replace("NaN", "null"))  # JSON has no NaN
         return
     if suffix == ".png":
-        from missiond.mission.plot import plot_map
+        from missiond.geo.plot import plot_map
 
         plot_map(arrays, path, out)
         return

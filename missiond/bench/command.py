@@ -1,13 +1,30 @@
-"""`missiond bench CONFIG --trials N --out DIR [...]`: run the grid, then write the tables and plots."""
+"""`missiond bench CONFIG --trials N --out DIR [...]`: run the grid, then write the tables and plots.
+
+Before the first run the config goes through the daemon's own preflight, on what the bench uses (the
+field, the workspace and the simulated boat's start): a bad file or a start outside the field is one
+line and exit 2, not one traceback per run.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
 
-from missiond.bench.grid import MAPPERS, PLANNERS, QUICK_OVERRIDES, ExactReduction, build_grid, parse_names
+from missiond.bench.grid import (
+    EPSILONS,
+    MAPPERS,
+    PLANNERS,
+    QUICK_OVERRIDES,
+    ExactReduction,
+    build_grid,
+    parse_epsilons,
+    parse_fraction,
+    parse_names,
+)
+from missiond.config import MissionConfig
 
 EXIT_USAGE = 2
 
@@ -16,9 +33,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The bench's own arguments (the shared ones, `--set` and logging, come from the CLI's parent)."""
     parser.add_argument("config", type=Path, help="e.g. configs/bench-synthetic.toml")
     parser.add_argument("--trials", type=int, default=None, help="seeds per method (default 10, quick 1)")
-    parser.add_argument("--out", type=Path, default=None, help="results directory (default runs/bench-NAME)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="results directory (default runs/bench-NAME[-bFRACTION])"
+    )
     parser.add_argument("--planners", default=None, help=f"comma-separated, of {','.join(PLANNERS)}")
     parser.add_argument("--mappers", default=None, help=f"comma-separated, of {','.join(MAPPERS)}")
+    parser.add_argument(
+        "--epsilons",
+        default=None,
+        help=f"comma-separated epsilons of ours (default {','.join(f'{e:g}' for e in EPSILONS)}, quick 0.1)",
+    )
+    parser.add_argument(
+        "--budget-fraction",
+        type=float,
+        default=1.0,
+        help="fly every mission with this share of the budget and the mission time (e.g. 0.5)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes (spawn)")
     parser.add_argument("--quick", action="store_true", help="small preset for CI: 300 s, 4 methods")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs instead)")
@@ -57,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         planners = parse_names(args.planners, PLANNERS, "planners")
         mappers = parse_names(args.mappers, MAPPERS, "mappers")
+        epsilons = parse_epsilons(args.epsilons)
+        fraction = parse_fraction(args.budget_fraction)
     except ValueError as exc:
         print(f"missiond bench: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -65,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         print("missiond bench: --trials and --jobs must be >= 1", file=sys.stderr)
         return EXIT_USAGE
     overrides = (*(QUICK_OVERRIDES if args.quick else ()), *args.overrides)
-    out_dir = args.out or Path("runs") / f"bench-{args.config.stem}"
+    cut = f"-b{fraction:g}" if fraction != 1.0 else ""
+    out_dir = args.out or Path("runs") / f"bench-{args.config.stem}{cut}"
     reduction = ExactReduction(
         absorb_every_batch_until_n=args.exact_absorb_until,
         learn_every_batch_until_n=args.exact_relearn_until,
@@ -73,13 +106,19 @@ def run(args: argparse.Namespace) -> int:
         max_steps=args.exact_max_steps,
     )
     job = BenchJob(str(args.config), tuple(overrides), str(out_dir), reduction=reduction)
+    if fraction != 1.0:
+        job = dataclasses.replace(job, overrides=(*job.overrides, *cut_short(job.config(), fraction)))
     config = job.config()  # a bad key or value stops here, with exit 2, before any run
+    preflight(config)  # and so does a file that does not read or a start outside the field
     out_dir.mkdir(parents=True, exist_ok=True)
     outcome = Outcome()
     if not args.report_only:
-        specs = build_grid(trials, planners, mappers, quick=args.quick)
+        specs = build_grid(
+            trials, planners, mappers, quick=args.quick, epsilons=epsilons, budget_fraction=fraction
+        )
         outcome = run_grid(job, specs, args.jobs, show_progress=not args.no_progress)
-    write_outputs(job, out_dir, config.mission.duration_s, outcome.wall_s if outcome.done else None)
+    wall_s = outcome.wall_s if outcome.done else None
+    write_outputs(job, out_dir, config.mission.duration_s, wall_s, fraction)
     print(
         f"missiond bench: {outcome.done} run(s) done, {outcome.skipped} kept, {len(outcome.failed)} failed "
         f"in {outcome.wall_s:.0f} s; {out_dir}/summary.md"
@@ -87,13 +126,39 @@ def run(args: argparse.Namespace) -> int:
     return 1 if outcome.failed else 0
 
 
-def write_outputs(job: Any, out_dir: Path, duration_s: float, wall_s: float | None) -> None:
-    """results.json, summary.md and the PNGs from every run in `out_dir`."""
+def cut_short(config: MissionConfig, fraction: float) -> tuple[str, str]:
+    """The overrides that give every mission `fraction` of `config`'s budget and mission time."""
+    mission = config.mission
+    return (
+        f"mission.duration_s={mission.duration_s * fraction!r}",
+        f"mission.budget_m={mission.budget_m * fraction!r}",
+    )
+
+
+def preflight(config: MissionConfig) -> None:
+    """`missiond check`'s checks of what a bench run uses; raises `ConfigError` naming the first bad key.
+
+    Not the daemon's whole preflight: the bench makes no state directory, rewrites the link's URL per
+    run and opens neither the GCS port nor zenoh, so those checks would refuse a bench for a daemon
+    running beside it.
+    """
+    from missiond.mission.preflight import check_start, load_field, load_workspace
+
+    check_start(config, load_workspace(config, load_field(config)))
+
+
+def write_outputs(
+    job: Any, out_dir: Path, duration_s: float, wall_s: float | None, budget_fraction: float = 1.0
+) -> None:
+    """results.json, summary.md and the PNGs from every run in `out_dir` flown at `budget_fraction`."""
     from missiond.bench import plots
-    from missiond.bench.report import summary
+    from missiond.bench.report import annotate, summary
     from missiond.bench.runner import collect, world_of, write_results
 
-    records = collect(out_dir)
+    field_sd = float(world_of(job).evaluator.truth.std())
+    records = [
+        annotate(r, field_sd) for r in collect(out_dir) if r.get("budget_fraction", 1.0) == budget_fraction
+    ]
     write_results(out_dir, job, records)
     title = f"missiond bench {Path(job.config_path).name}" + (
         f" ({' '.join(job.overrides)})" if job.overrides else ""

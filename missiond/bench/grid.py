@@ -10,12 +10,17 @@ from missiond.options import Options, option
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One cell of the grid and one trial: which planner and map, epsilon (ours only) and the seed."""
+    """One cell of the grid and one trial: which planner and map, epsilon (ours only) and the seed.
+
+    `budget_fraction` is the share of the config's budget and mission time the run gets; it is part of
+    the run's id, so a resumed bench never takes a run of another fraction for one of its own.
+    """
 
     planner: str
     mapper: str
     epsilon: float | None
     seed: int
+    budget_fraction: float = 1.0
 
     @property
     def method(self) -> str:
@@ -27,7 +32,8 @@ class RunSpec:
     def run_id(self) -> str:
         """A file-name-safe id, unique in a grid."""
         eps = f"-e{self.epsilon:g}" if self.epsilon is not None else ""
-        return f"{self.planner}{eps}-{self.mapper}-s{self.seed}"
+        cut = f"-b{self.budget_fraction:g}" if self.budget_fraction != 1.0 else ""
+        return f"{self.planner}{eps}-{self.mapper}-s{self.seed}{cut}"
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,27 @@ extrapolates it, so on the synthetic field every method's map is worse at 50-90 
 """
 
 
+def parse_epsilons(text: str | None) -> tuple[float, ...] | None:
+    """`--epsilons 0.1,0.2`: ours' epsilons, each in [0, 1] (None keeps each preset's own)."""
+    if text is None:
+        return None
+    try:
+        values = tuple(float(word) for word in text.split(",") if word.strip())
+    except ValueError:
+        raise ValueError(f"--epsilons: {text!r} is not a comma-separated list of numbers") from None
+    bad = [f"{v:g}" for v in values if not 0.0 <= v <= 1.0]
+    if bad or not values:
+        raise ValueError(f"--epsilons: {', '.join(bad) or 'none given'}; each must be in [0, 1]")
+    return tuple(dict.fromkeys(values))
+
+
+def parse_fraction(value: float) -> float:
+    """`--budget-fraction`: the share of the budget and mission time, in (0, 1]."""
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"--budget-fraction: {value:g}; must be in (0, 1]")
+    return value
+
+
 def parse_names(text: str | None, allowed: Sequence[str], what: str) -> tuple[str, ...]:
     """Comma-separated names, each one of `allowed` (all of them when `text` is None)."""
     if text is None:
@@ -97,12 +124,32 @@ def build_grid(
     mappers: Sequence[str] = MAPPERS,
     quick: bool = False,
     first_seed: int = 0,
+    epsilons: Sequence[float] | None = None,
+    budget_fraction: float = 1.0,
 ) -> list[RunSpec]:
-    """Every run of the grid, trial-major (all methods of trial 0 first), so a cut-short grid is balanced."""
-    methods = QUICK_METHODS if quick else METHODS
+    """Every run of the grid, trial-major (all methods of trial 0 first), so a cut-short grid is balanced.
+
+    `epsilons` replaces ours' rows (the preset's epsilons when None) by one row per value.
+    """
+    methods = with_epsilons(QUICK_METHODS if quick else METHODS, epsilons)
     chosen = [m for m in methods if m[0] in planners and m[1] in mappers]
     return [
-        RunSpec(planner, mapper, eps, seed)
+        RunSpec(planner, mapper, eps, seed, budget_fraction)
         for seed in range(first_seed, first_seed + trials)
         for planner, mapper, eps in chosen
     ]
+
+
+def with_epsilons(
+    methods: Sequence[tuple[str, str, float | None]], epsilons: Sequence[float] | None
+) -> list[tuple[str, str, float | None]]:
+    """`methods` with each mapper's rows of ours (the ones with an epsilon) at `epsilons` instead."""
+    if epsilons is None:
+        return list(methods)
+    out: list[tuple[str, str, float | None]] = []
+    for planner, mapper, eps in methods:
+        if eps is None:
+            out.append((planner, mapper, eps))
+        elif (planner, mapper, epsilons[0]) not in out:
+            out.extend((planner, mapper, e) for e in epsilons)
+    return out

@@ -43,6 +43,10 @@ def curves(records: Sequence[Record], path: Path, duration_s: float) -> Path:
                 mean, sd = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
             (line,) = ax.plot(times, mean, label=label(method), lw=1.4)
             ax.fill_between(times, mean - sd, mean + sd, color=line.get_color(), alpha=0.15, lw=0)
+    field_sd = next((float(r["field_sd"]) for r in records if "field_sd" in r), None)
+    if field_sd is not None:  # a map above it is worse than the field's mean as a constant
+        axes[0].axhline(field_sd, color="k", ls="--", lw=0.8)
+        axes[0].text(duration_s, field_sd, "field sd ", ha="right", va="bottom", fontsize=7)
     axes[0].set_ylabel("RMSE")
     axes[1].set_ylabel("mean entropy (nats)")
     for ax in axes:

@@ -1,6 +1,12 @@
 """`summary.md`: the paper's Table 1 and Table 2 from the runs, and the goals checked.
 
 Mean +- sd over trials, the paper's numbers beside ours as an anchor (they were measured on other fields).
+Beside each final RMSE stands the anytime RMSE: the RMSE curve's time average between its first and
+last checkpoint (the area under it over the time it spans; with evenly spaced checkpoints, their mean),
+which a mission cut short by weather or battery is judged on. Ours against the lawnmower is a ratio per
+seed (the same seed flies the same initial survey), shown as mean +- sd over seeds with the goal
+ours <= 0.8 x the lawnmower; and every checkpoint is checked against knowing nothing: a map whose RMSE
+is not below the field's sd over the scored cells is worse than the field's mean as a constant.
 """
 
 from __future__ import annotations
@@ -56,6 +62,41 @@ TABLE_2_EXTRA = ["random streaming", "random exact", "lawnmower streaming"]
 """Rows the paper's Table 2 does not have, shown below its own."""
 
 
+LAWNMOWER = "lawnmower streaming"
+OURS = "rrtstar eps=0.1 streaming"
+"""The default of ours (the paper's best run, stationary StreamingSGP) and the survey it must beat."""
+
+RATIO_GOAL = 0.8
+"""Issue 19's goal: ours' RMSE, final and anytime, at most this fraction of the fitted lawnmower's."""
+
+
+def anytime_rmse(t_s: Sequence[float], rmse: Sequence[float]) -> float:
+    """The RMSE curve's time average between its first and last finite checkpoint (trapezoid rule)."""
+    t, r = np.asarray(t_s, dtype=float), np.asarray(rmse, dtype=float)
+    keep = np.isfinite(t) & np.isfinite(r)
+    t, r = t[keep], r[keep]
+    if r.size == 0:
+        return math.nan
+    span = float(t[-1] - t[0])
+    if span <= 0.0:
+        return float(np.mean(r))
+    return float(np.sum(0.5 * (r[1:] + r[:-1]) * np.diff(t)) / span)
+
+
+def annotate(record: Record, field_sd: float) -> Record:
+    """`record` with its anytime RMSE, the field's sd and, per checkpoint, whether the map beat it."""
+    curve = dict(record["curve"])
+    below = [bool(math.isfinite(v) and v < field_sd) for v in map(float, curve["rmse"])]
+    curve["below_field_sd"] = below
+    return {
+        **record,
+        "anytime_rmse": anytime_rmse(curve["t_s"], curve["rmse"]),
+        "field_sd": field_sd,
+        "checkpoints_not_below_field_sd": below.count(False),
+        "curve": curve,
+    }
+
+
 def label(method: str) -> str:
     """The paper's row name of a method."""
     words = method.split()
@@ -102,15 +143,16 @@ def by_method(records: Sequence[Record]) -> dict[str, list[Record]]:
 def table_1(groups: dict[str, list[Record]]) -> list[str]:
     """Table 1's layout (RMSE, entropy, path length) plus trials and compute, the paper's beside."""
     lines = [
-        "| method | trials | RMSE | entropy (nats) | path len. (m) | compute (s) | paper RMSE "
-        "| paper entropy | paper path len. (m) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | trials | RMSE | anytime RMSE | entropy (nats) | path len. (m) | compute (s) "
+        "| paper RMSE | paper entropy | paper path len. (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for method in _rows(TABLE_1_ROWS, groups):
         runs = groups[method]
         paper = PAPER_TABLE_1.get(method, ("-", "-", "-"))
         lines.append(
-            f"| {label(method)} | {len(runs)} | {stat(runs, 'rmse')} | {stat(runs, 'mean_entropy')} "
+            f"| {label(method)} | {len(runs)} | {stat(runs, 'rmse')} | {stat(runs, 'anytime_rmse')} "
+            f"| {stat(runs, 'mean_entropy')} "
             f"| {stat(runs, 'path_length_m')} | {stat(runs, 'compute_s')} | {' | '.join(paper)} |"
         )
     return lines
@@ -119,14 +161,15 @@ def table_1(groups: dict[str, list[Record]]) -> list[str]:
 def table_2(groups: dict[str, list[Record]]) -> list[str]:
     """Table 2's layout (RMSE, compute time), the paper's beside."""
     lines = [
-        "| method | trials | RMSE | compute time (s) | paper RMSE | paper compute time (s) |",
-        "|---|---|---|---|---|---|",
+        "| method | trials | RMSE | anytime RMSE | compute time (s) | paper RMSE | paper compute time (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for method in [m for m in (*TABLE_2_ROWS, *TABLE_2_EXTRA) if m in groups]:
         runs = groups[method]
         paper = PAPER_TABLE_2.get(method, ("-", "-"))
         lines.append(
-            f"| {label(method)} | {len(runs)} | {stat(runs, 'rmse')} | {stat(runs, 'compute_s')} "
+            f"| {label(method)} | {len(runs)} | {stat(runs, 'rmse')} | {stat(runs, 'anytime_rmse')} "
+            f"| {stat(runs, 'compute_s')} "
             f"| {' | '.join(paper)} |"
         )
     return lines
@@ -230,6 +273,73 @@ def goals(groups: dict[str, list[Record]]) -> list[str]:
     return lines
 
 
+def seed_ratios(ours: Sequence[Record], theirs: Sequence[Record], key: str) -> list[float]:
+    """`key` of ours over the same seed's `key` of theirs, for every seed both ran (finite values only)."""
+    by_seed = {r["seed"]: float(r[key]) for r in theirs if r.get(key) is not None}
+    ratios = [
+        float(r[key]) / by_seed[r["seed"]] for r in ours if r.get(key) is not None and r["seed"] in by_seed
+    ]
+    return [x for x in ratios if math.isfinite(x)]
+
+
+def ratio_stat(values: Sequence[float]) -> Stat:
+    """Mean and sample sd of per-seed ratios."""
+    return stat([{"x": v} for v in values], "x")
+
+
+def ours_methods(groups: dict[str, list[Record]]) -> list[str]:
+    """Every row of ours (each epsilon and map; the paper's stationary default first)."""
+    return [m for m in _rows(TABLE_1_ROWS, groups) if m.split()[0] == "rrtstar"]
+
+
+def against_lawnmower(groups: dict[str, list[Record]]) -> list[str]:
+    """Per row of ours: final and anytime RMSE over the lawnmower's, per seed; the goal on the default."""
+    mower = groups.get(LAWNMOWER, [])
+    rows = ours_methods(groups)
+    if not mower or not rows:
+        return ["Needs ours and the lawnmower (SSGP) in the same bench."]
+    lines = [
+        "| method | seeds | final RMSE / lawnmower | anytime RMSE / lawnmower | seeds ours wins (final) |",
+        "|---|---|---|---|---|",
+    ]
+    for method in rows:
+        final = seed_ratios(groups[method], mower, "rmse")
+        anytime = seed_ratios(groups[method], mower, "anytime_rmse")
+        wins = sum(x < 1.0 for x in final)
+        lines.append(
+            f"| {label(method)} | {len(final)} | {ratio_stat(final)} | {ratio_stat(anytime)} "
+            f"| {wins} of {len(final)} |"
+        )
+    default = OURS if OURS in groups else rows[0]
+    lines.append("")
+    for key, name in (("rmse", "final"), ("anytime_rmse", "anytime")):
+        ratio = ratio_stat(seed_ratios(groups[default], mower, key))
+        verdict = "PASS" if ratio.n and ratio.mean <= RATIO_GOAL else "MISS" if ratio.n else "n/a "
+        lines.append(
+            f"- {verdict}  {label(default)} / lawnmower, {name} RMSE: {ratio} over {ratio.n} seed(s) "
+            f"(goal: ours <= {RATIO_GOAL:g}x the lawnmower)"
+        )
+    lines.append(never_worse_than_a_constant(groups, default))
+    return lines
+
+
+def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> str:
+    """One line: the checkpoints whose RMSE is not below the field's sd, for ours and the lawnmower."""
+    counts = []
+    sd = math.nan
+    for method in (ours, LAWNMOWER):
+        runs = groups.get(method, [])
+        flags = [b for r in runs for b in r["curve"].get("below_field_sd", [])]
+        sd = next((float(r["field_sd"]) for r in runs if "field_sd" in r), sd)
+        counts.append((label(method), flags.count(False), len(flags), len(runs)))
+    verdict = "PASS" if all(bad == 0 for _, bad, _, _ in counts) else "MISS"
+    said = ", ".join(f"{name} {bad} of {n} (in {runs} runs)" for name, bad, n, runs in counts)
+    return (
+        f"- {verdict}  checkpoints whose RMSE is not below the field's sd ({sd:.3f}) over the scored cells: "
+        f"{said} (goal: none, a map never worse than a constant)"
+    )
+
+
 def summary(records: Sequence[Record], title: str, reduction: str, wall_s: float | None) -> str:
     """The whole `summary.md`."""
     groups = by_method(records)
@@ -238,7 +348,8 @@ def summary(records: Sequence[Record], title: str, reduction: str, wall_s: float
         f"# {title}",
         "",
         f"{len(records)} runs, up to {trials} trials per method; mean ± sd over trials. RMSE and mean "
-        "entropy on a 100 x 100 grid over free water against the true field, at the end of the budget. "
+        "entropy on a 100 x 100 grid over free water against the true field, at the end of the budget; "
+        "anytime RMSE: the RMSE curve's time average over the mission. "
         "Compute = CPU seconds of the GP updates and the planning (1 torch thread per run; CPU, not wall, "
         "because the machine is shared). "
         f"The paper's numbers are on other fields (an anchor, not a comparison). {reduction}.",
@@ -247,5 +358,6 @@ def summary(records: Sequence[Record], title: str, reduction: str, wall_s: float
     if wall_s is not None:
         parts += [f"Wall time of this call: {wall_s:.0f} s.", ""]
     parts += ["## Table 1 layout", "", *table_1(groups), "", "## Table 2 layout", "", *table_2(groups), ""]
+    parts += ["## Ours / lawnmower, per seed", "", *against_lawnmower(groups), ""]
     parts += ["## Details", "", *details(groups), "", "## Goals", "", *goals(groups), ""]
     return "\n".join(parts)

@@ -90,6 +90,7 @@ def run_one(job: BenchJob, spec: RunSpec) -> dict[str, Any]:
     world = world_of(job)
     episode = Episode(job.config(), spec, world, job.episode, job.reduction)
     record = asyncio.run(episode.run())
+    record["budget_fraction"] = spec.budget_fraction  # the config's overrides cut the mission short
     maps = {"final": episode.final_map(), "truth": world.evaluator.truth_grid()}
     if episode.rec.snapshot is not None:
         maps["at_snapshot"] = episode.rec.snapshot

@@ -166,7 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     """Print a running daemon's status (or every vehicle's); exit 1 when none answers."""
     config = load_from_args(args)
-    from missiond.mission.client import ClientError, client_options, fetch_status, format_status
+    from missiond.bus.client import ClientError, client_options, fetch_status, format_status
 
     try:
         options = client_options(config.zenoh, args.connect)
@@ -194,7 +194,7 @@ def _frame_for(out: Path, config: MissionConfig) -> Frame | None:
 def cmd_map(args: argparse.Namespace) -> int:
     """Fetch the live map and write it as .npz, .json, .png, .tif or .nc; exit 1 when no daemon answers."""
     config = load_from_args(args)
-    from missiond.mission.client import ClientError, client_options, fetch_map, write_map
+    from missiond.bus.client import ClientError, client_options, fetch_map, write_map
 
     try:
         options = client_options(config.zenoh, args.connect)

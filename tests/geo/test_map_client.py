@@ -10,8 +10,8 @@ import pytest
 import rasterio
 import xarray as xr
 
+from missiond.bus.client import ClientError, write_map
 from missiond.geo import Frame
-from missiond.mission.client import ClientError, write_map
 
 FRAME = Frame(-32.02, 115.83)
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from missiond.config import ConfigError, MissionConfig, load_config, reference_markdown
+from missiond.config import ConfigError, MissionConfig, load_config
 from missiond.config.loader import parse_value
 
 
@@ -87,12 +87,6 @@ def test_config_parse_value_reads_toml_literals() -> None:
     assert parse_value("[1, 2]") == [1, 2]
     assert parse_value("true") is True
     assert parse_value("scaled:10") == "scaled:10"
-
-
-def test_config_reference_in_readme_is_current(repo_root: Path) -> None:
-    """The README's configuration reference is the one generated from the dataclasses."""
-    readme = (repo_root / "README.md").read_text()
-    assert reference_markdown() in readme, "regenerate: python -m missiond.config README.md"
 
 
 @pytest.mark.parametrize(

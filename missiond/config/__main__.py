@@ -1,11 +1,11 @@
-"""`python -m missiond.config [README.md]`: print the configuration reference, or update the README's."""
+"""`python -m missiond.config [docs/configuration.md]`: print the configuration reference, or write it."""
 
 import sys
 from pathlib import Path
 
-from missiond.config.reference import reference_markdown, update_readme
+from missiond.config.reference import configuration_markdown, write_reference
 
 if len(sys.argv) > 1:
-    update_readme(Path(sys.argv[1]))
+    write_reference(Path(sys.argv[1]))
 else:
-    print(reference_markdown(), end="")
+    print(configuration_markdown(), end="")

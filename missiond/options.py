@@ -5,7 +5,7 @@ field names. A field's type, default, allowed range and one-line doc all sit on 
 
 - building the object in code checks the ranges (`Options.__post_init__`),
 - the config loader (`missiond.config`) fills a TOML table from the same class and names the key path,
-- the README's configuration reference is generated from the same fields.
+- the configuration reference (`docs/configuration.md`) is generated from the same fields.
 
 Messages share one format: `planner.epsilon: 1.7 is not in [0, 1]`.
 

@@ -16,7 +16,7 @@ class ZenohOptions(Options):
     """Zenoh session: always explicit endpoints, never the all-interfaces default or multicast scouting.
 
     `cmd` (pause, resume, abort) is served only with `allow_commands = true`; require zenoh
-    user/password or TLS and an access-control rule for it through `config_file` (see the README).
+    user/password or TLS and an access-control rule for it through `config_file` (see docs/zenoh.md).
     """
 
     mode: Literal["peer", "client"] = option("peer", doc="peer, or client of a router")

@@ -1,6 +1,6 @@
 """The `[planner]` table: which planner a mission flies and the paper's knobs, declared once.
 
-`PlannerOptions` is the config table itself (the loader fills it from TOML, the README reference is
+`PlannerOptions` is the config table itself (the loader fills it from TOML, the docs reference is
 generated from it) and gives each planner its own options from the shared knobs. Each knob copies the
 default, range and doc of the planner field it feeds (`RRTStarOptions.epsilon`, ...), so it is declared
 once, beside the planner that uses it. The baselines take `decision_radius_m` as their horizon and the

@@ -23,12 +23,12 @@ from missiond.field import SyntheticField
 from missiond.geo import Frame
 from missiond.gp import load_state
 from missiond.mission.builders import build_field
-from missiond.mission.virtual_sensor import VirtualSensor, build_virtual_sensor
 from missiond.options import InvalidOptionError
 from missiond.ports import free_tcp_port, free_udp_port
 from missiond.vehicle.link import MavlinkLink, PositionFix
 from missiond.vehicle.options import LinkOptions
 from missiond.vehicle.sensor_options import SensorOptions
+from missiond.vehicle.virtual_sensor import VirtualSensor, build_virtual_sensor
 from tests.vehicle.link_support import SCALE, SitlProcess, eventually, start_sitl
 
 __all__ = ["start_sitl"]

@@ -49,7 +49,6 @@ from missiond.mission.samples import Sample, SampleLedger, Validator
 from missiond.mission.sitl_process import SitlProcess, sitl_at_clock
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
-from missiond.mission.virtual_sensor import build_virtual_sensor
 from missiond.mission.world import align_origins, build_frame
 from missiond.planning import PlanningError, RandomPlanner, RandomPlannerOptions, Route
 from missiond.ports import free_udp_port
@@ -59,6 +58,7 @@ from missiond.vehicle.errors import VehicleError
 from missiond.vehicle.gcs import GcsCommand, GcsCommandKind, GcsLink
 from missiond.vehicle.geodesy import LocalFrame
 from missiond.vehicle.link import MavlinkLink, PositionFix
+from missiond.vehicle.virtual_sensor import build_virtual_sensor
 
 logger = logging.getLogger(__name__)
 

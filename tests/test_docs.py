@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import shlex
 from pathlib import Path
 from typing import get_type_hints
 
 import pytest
 
+from missiond.cli import build_parser
 from missiond.config.reference import configuration_markdown
 from missiond.config.schema import MissionConfig
 
@@ -76,3 +78,25 @@ def test_docs_configuration_reference_shows_every_doc() -> None:
             rows = [line for line in tables[table.name] if line.startswith(f"| `{item.name}` |")]
             assert len(rows) == 1, f"{table.name}.{item.name}: {rows}"
             assert rows[0].endswith(f"| {doc} |"), f"{table.name}.{item.name}: {rows[0]}"
+
+
+def shell_commands(page: Path, program: str) -> list[list[str]]:
+    """The `program ...` command lines of a page's `sh` blocks, continuations joined, comments dropped."""
+    commands = []
+    for block in re.findall(r"^```sh\n(.*?)^```", page.read_text(), re.MULTILINE | re.DOTALL):
+        for line in block.replace("\\\n", " ").splitlines():
+            words = shlex.split(line, comments=True)
+            if words and words[0] == program:
+                commands.append(words[1:])
+    return commands
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(REPO)))
+def test_docs_missiond_commands_parse(page: Path) -> None:
+    """Every `missiond ...` line in a shell block is one the CLI accepts: subcommand and options exist."""
+    parser = build_parser()
+    for words in shell_commands(page, "missiond"):
+        try:
+            parser.parse_args(words)
+        except SystemExit:
+            pytest.fail(f"{page.relative_to(REPO)}: missiond {shlex.join(words)}")

@@ -13,7 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.network, pytest.mark.slow]
+# Lockstep: the numbers do not depend on the machine's speed, only the wall time does, so the bounds on it
+# are generous (a loaded 2-core machine runs the quick grid several times slower than a quiet one).
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "bench-synthetic.toml"
@@ -21,14 +23,15 @@ QUICK_S = 300.0
 RUN_KEYS = {
     "planner", "mapper", "epsilon", "seed", "rmse", "mean_entropy", "path_length_m", "samples",
     "inducing_points", "gp_s", "planning_s", "compute_s", "wall_s", "missed_replan_deadlines",
-    "stopped_s", "curve", "track", "update_times",
+    "stopped_s", "curve", "track", "update_times", "anytime_rmse", "field_sd",
+    "checkpoints_not_below_field_sd", "budget_fraction",
 }  # fmt: skip
 
 
 def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     args = [sys.executable, "-m", "missiond", "bench", str(CONFIG), "--quick", "--out", str(out)]
     return subprocess.run(
-        [*args, "--no-progress", *extra], cwd=REPO, capture_output=True, text=True, timeout=170, check=False
+        [*args, "--no-progress", *extra], cwd=REPO, capture_output=True, text=True, timeout=1200, check=False
     )
 
 
@@ -56,6 +59,10 @@ def test_quick_writes_every_output(quick: tuple[Path, dict[str, Any]]) -> None:
         assert run["compute_s"] == pytest.approx(run["gp_s"] + run["planning_s"])
         assert len(run["curve"]["t_s"]) == len(run["curve"]["rmse"]) >= 2
         assert run["curve"]["t_s"][-1] == pytest.approx(QUICK_S)
+        below = [r < run["field_sd"] for r in run["curve"]["rmse"]]
+        assert run["curve"]["below_field_sd"] == below
+        assert run["checkpoints_not_below_field_sd"] == below.count(False)
+        assert min(run["curve"]["rmse"]) <= run["anytime_rmse"] <= max(run["curve"]["rmse"])
     stop_and_go = next(r for r in runs if r["planner"] == "rigtree")
     assert stop_and_go["stops"] > 1
     assert stop_and_go["stopped_s"] > 0.0
@@ -64,7 +71,8 @@ def test_quick_writes_every_output(quick: tuple[Path, dict[str, Any]]) -> None:
     assert [r["missed_replan_deadlines"] for r in runs if r["planner"] in ("rrtstar", "lawnmower")] == [0, 0]
     summary = (out / "summary.md").read_text()
     for text in ("## Table 1 layout", "## Table 2 layout", "Our method (ε = 0.1)", "RIG-tree Re.h (SSGP)",
-                 "0.18 ± 0.04", "## Goals"):  # fmt: skip
+                 "0.18 ± 0.04", "## Goals", "## Ours / lawnmower, per seed", "anytime RMSE",
+                 "(goal: ours <= 0.8x the lawnmower)", "not below the field's sd"):  # fmt: skip
         assert text in summary
     for png in ("rmse_entropy", "maps", "gp_update_time", "compute_time"):
         assert (out / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -103,3 +111,15 @@ def test_bad_names_exit_2_with_one_line(tmp_path: Path) -> None:
         "missiond bench: --planners: dijkstra; choose from rrtstar, rigtree, random, lawnmower"
     ]
     assert not (tmp_path / "bad").exists()
+
+
+def test_half_budget_runs_are_their_own(tmp_path: Path) -> None:
+    """--budget-fraction 0.5 flies half the mission under its own run id, and the summary shows it."""
+    done = bench(tmp_path / "half", "--planners", "lawnmower", "--budget-fraction", "0.5")
+    assert done.returncode == 0, done.stderr[-3000:]
+    (run,) = json.loads((tmp_path / "half" / "results.json").read_text())["runs"]
+    assert run["run_id"] == "lawnmower-streaming-s0-b0.5"
+    assert run["budget_fraction"] == 0.5
+    assert run["curve"]["t_s"][-1] == pytest.approx(0.5 * QUICK_S)
+    assert 0.5 * 0.5 * QUICK_S < run["path_length_m"] <= 0.5 * QUICK_S + 1.0
+    assert "mission.duration_s=150.0" in (tmp_path / "half" / "summary.md").read_text()

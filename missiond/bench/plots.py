@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,8 @@ def curves(records: Sequence[Record], path: Path, duration_s: float) -> Path:
     for method, runs in by_method(records).items():
         for ax, key in zip(axes, ("rmse", "mean_entropy"), strict=True):
             values = np.vstack([_on_grid(r, key, times) for r in runs])
-            with np.errstate(all="ignore"):
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # before the first map every run is NaN
                 mean, sd = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
             (line,) = ax.plot(times, mean, label=label(method), lw=1.4)
             ax.fill_between(times, mean - sd, mean + sd, color=line.get_color(), alpha=0.15, lw=0)

@@ -333,7 +333,7 @@ def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> s
         sd = next((float(r["field_sd"]) for r in runs if "field_sd" in r), sd)
         counts.append((label(method), flags.count(False), len(flags), len(runs)))
     verdict = "PASS" if all(bad == 0 for _, bad, _, _ in counts) else "MISS"
-    said = ", ".join(f"{name} {bad} of {n} (in {runs} runs)" for name, bad, n, runs in counts)
+    said = ", ".join(f"{name} {bad} of {n} (in {runs} run(s))" for name, bad, n, runs in counts)
     return (
         f"- {verdict}  checkpoints whose RMSE is not below the field's sd ({sd:.3f}) over the scored cells: "
         f"{said} (goal: none, a map never worse than a constant)"

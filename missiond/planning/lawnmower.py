@@ -2,14 +2,15 @@
 
 Lanes run parallel to the longer side of the area, so the pattern has as few turns as the area allows:
 along the direction in which the reachable free water is narrowest across (the least width of its convex
-hull, found on the hull's edge directions as rotating calipers do; a tie goes to the one nearest the x
-axis). `heading_deg` fixes the direction instead (0: lanes along +x). Parallel lines are centred across
-the free space and clipped to it, giving one or more lane pieces per line where land or an obstacle cuts
-it. They are flown in boustrophedon order, every other line reversed, starting with whichever end of the
-pattern is nearest the start. Consecutive pieces are joined straight when that is collision-free, else
-by the shortest 8-connected path on a conservative occupancy grid (A*), shortened by string-pulling with
-exact segment checks: where land cuts a lane the boat follows the shore to the lane's next piece. A piece
-that cannot be reached on the grid (a channel narrower than the grid can resolve) is skipped.
+hull, found on the hull's edge directions as rotating calipers do; a tie, within 1 %, goes to the one
+nearest the x axis). `heading_deg` fixes the direction instead (0: lanes along +x). Parallel lines are
+centred across the free space and clipped to it, giving one or more lane pieces per line where land or an
+obstacle cuts it. They are flown in boustrophedon order, every other line reversed, starting with
+whichever end of the pattern is nearest the start. Consecutive pieces are joined straight when that is
+collision-free, else by the shortest 8-connected path on a conservative occupancy grid (A*), shortened by
+string-pulling with exact segment checks: where land cuts a lane the boat follows the shore to the lane's
+next piece. A piece that cannot be reached on the grid (a channel narrower than the grid can resolve) is
+skipped.
 
 The spacing is chosen as a survey team chooses it: the most lines (down to `min_line_spacing_m`) whose
 whole pattern, approach and turns included, fits the budget of the call, so the survey covers the whole
@@ -55,6 +56,9 @@ FloatArray = NDArray[np.float64]
 
 _LANE_INSETS_M = (0.0, 1e-6, 1e-3, 1e-2, 0.1)
 """How far a lane piece's ends are pulled in, in turn, when its clipped ends test as not free."""
+
+_WIDTH_TIE = 0.01
+"""Directions at most this much wider than the narrowest count as a tie (see `narrowest_heading_deg`)."""
 
 _NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
@@ -352,7 +356,8 @@ def narrowest_heading_deg(region: BaseGeometry) -> float:
 
     The least width of a convex polygon is found with one side flush to one of its edges (rotating
     calipers), so the hull's edge directions (and the axes) are the only candidates. Of directions
-    as narrow as the narrowest (a square, a circle's polygon), the one nearest the x axis is taken.
+    within `_WIDTH_TIE` of the narrowest (a square, a raster window's jagged edge), the one nearest the
+    x axis is taken: a turn or two saved is not worth lanes askew to the window.
     """
     hull = region.convex_hull
     ring = np.asarray(getattr(hull, "exterior", hull).coords, dtype=np.float64).reshape(-1, 2)
@@ -367,7 +372,7 @@ def narrowest_heading_deg(region: BaseGeometry) -> float:
     normals = np.column_stack([-np.sin(rad), np.cos(rad)])
     projected = ring @ normals.T
     widths = projected.max(axis=0) - projected.min(axis=0)
-    narrowest = widths <= widths.min() * (1.0 + 1e-9) + 1e-9
+    narrowest = widths <= widths.min() * (1.0 + _WIDTH_TIE) + 1e-9
     off_axis = np.minimum(angles, 180.0 - angles)
     best = min(np.flatnonzero(narrowest), key=lambda i: (off_axis[i], angles[i]))
     return float(angles[best]) % 180.0

@@ -115,7 +115,7 @@ def test_ours_over_the_lawnmower_is_a_ratio_per_seed_with_its_spread() -> None:
     assert anytime.startswith("- MISS")  # seed 1's first map is worse than the lawnmower's
     constant = next(x for x in lines if "not below the field's sd" in x)
     assert constant.startswith("- MISS")
-    assert "Our method (ε = 0.1) 1 of 4 (in 2 runs), Lawnmower (SSGP) 0 of 4 (in 2 runs)" in constant
+    assert "Our method (ε = 0.1) 1 of 4 (in 2 run(s)), Lawnmower (SSGP) 0 of 4 (in 2 run(s))" in constant
     text = summary([*lawn, *ours, *other], "t", "r", None)
     assert "## Ours / lawnmower, per seed" in text
     assert "anytime RMSE" in text

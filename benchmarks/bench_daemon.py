@@ -33,7 +33,7 @@ import numpy as np
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.config import load_config
-from missiond.mission.builders import build_field
+from missiond.field import build_field
 from missiond.ports import free_tcp_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]

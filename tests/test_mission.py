@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from missiond.config import load_config
+from missiond.field import build_field
 from missiond.gp import load_state
-from missiond.mission.builders import build_field
 from tests.daemon.support import KEYS, REPO_ROOT, balanced, daemon
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]

@@ -19,10 +19,9 @@ import pytest
 
 from missiond.clock import ScaledClock
 from missiond.config import load_config
-from missiond.field import SyntheticField
+from missiond.field import SyntheticField, build_field
 from missiond.geo import Frame
 from missiond.gp import load_state
-from missiond.mission.builders import build_field
 from missiond.options import InvalidOptionError
 from missiond.ports import free_tcp_port, free_udp_port
 from missiond.vehicle.link import MavlinkLink, PositionFix

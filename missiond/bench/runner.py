@@ -61,7 +61,8 @@ def world_of(job: BenchJob) -> World:
     """The field, workspace and scoring grid of `job`'s config, built once per process."""
     key = (job.config_path, job.overrides)
     if key not in _WORLDS:
-        from missiond.mission.world import build_field, build_frame, build_workspace
+        from missiond.field import build_field
+        from missiond.mission.world import build_frame, build_workspace
 
         config = job.config()
         frame = build_frame(

@@ -3,6 +3,7 @@
 Both sample a scalar value at local-frame positions in metres; NaN means no water there (land or outside).
 """
 
+from missiond.field.builder import as_bounds, build_field
 from missiond.field.raster import RasterField, load_raster
 from missiond.field.synthetic import SyntheticField, SyntheticFieldOptions
 from missiond.field.types import ScalarField
@@ -12,5 +13,7 @@ __all__ = [
     "ScalarField",
     "SyntheticField",
     "SyntheticFieldOptions",
+    "as_bounds",
+    "build_field",
     "load_raster",
 ]

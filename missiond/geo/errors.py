@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
-from missiond.errors import MissiondError
+from collections.abc import Callable
+from typing import TypeVar
+
+from missiond.errors import ConfigError, MissiondError
+
+T = TypeVar("T")
 
 
 class GeoDataError(MissiondError, ValueError):
     """A raster, fence or CRS that cannot be used; `str(error)` is one line naming `key` and the problem.
 
-    It has the fields of `missiond.config.ConfigError` (`key`, `problem`), so whoever builds the mission
+    It has the fields of `missiond.errors.ConfigError` (`key`, `problem`), so whoever builds the mission
     from the config turns it into the same one-line, exit-code-2 message. `missiond.geo` does not import
     the config package: it sits below it.
     """
@@ -17,3 +22,11 @@ class GeoDataError(MissiondError, ValueError):
         self.key = key
         self.problem = problem
         super().__init__(f"{key}: {problem}" if key else problem)
+
+
+def as_config_error(build: Callable[[], T]) -> T:
+    """`build()`, its bad geodata raised as the config's one-line error (exit code 2), naming the key."""
+    try:
+        return build()
+    except GeoDataError as exc:
+        raise ConfigError(exc.key, exc.problem) from exc

@@ -1,15 +1,16 @@
-"""Turn the mission configuration into the pure cores: field, workspace, regressor, planner."""
+"""Turn the mission configuration into the pure cores that need the GP: regressor, planner.
+
+The field (`missiond.field.build_field`) and the workspace (`missiond.mission.world`) are built without
+it: the preflight check needs no torch.
+"""
 
 from __future__ import annotations
 
 from missiond.gp import SVGP, ExactGP, ExactGPOptions, MapperOptions, Regressor, StreamingSGP, SVGPOptions
-
-# Re-exported: the field and workspace are built without the GP (the preflight check needs no torch).
-from missiond.mission.world import build_field, build_workspace
 from missiond.planning import PlannerOptions, Workspace
 from missiond.planning.protocol import Planner
 
-__all__ = ["build_field", "build_planner", "build_regressor", "build_workspace"]
+__all__ = ["build_planner", "build_regressor"]
 
 
 def build_regressor(options: MapperOptions, time_scale: float = 1.0) -> Regressor:

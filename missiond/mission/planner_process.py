@@ -39,8 +39,9 @@ def _init(config: MissionConfig, parent_pid: int) -> None:
     import torch
 
     torch.set_num_threads(1)  # it shares the cores with the daemon, the GP worker and the SITL
-    from missiond.mission.builders import build_field, build_planner, build_workspace
-    from missiond.mission.world import build_frame
+    from missiond.field import build_field
+    from missiond.mission.builders import build_planner
+    from missiond.mission.world import build_frame, build_workspace
 
     frame = build_frame(config)
     workspace = build_workspace(config, build_field(config.field, frame), frame)

@@ -22,8 +22,8 @@ import shapely.errors
 import shapely.geometry
 
 from missiond.config import ConfigError, MissionConfig
-from missiond.field import ScalarField
-from missiond.mission.world import build_field, build_frame, build_workspace
+from missiond.field import ScalarField, build_field
+from missiond.mission.world import build_frame, build_workspace
 from missiond.planning import PlanningError, Workspace
 
 logger = logging.getLogger(__name__)

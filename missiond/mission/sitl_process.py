@@ -20,7 +20,8 @@ from typing import Self
 from missiond.config import ConfigError, MissionConfig
 from missiond.config.loader import write_resolved
 from missiond.errors import MissiondError
-from missiond.mission.world import build_field, build_frame
+from missiond.field import build_field
+from missiond.mission.world import build_frame
 from missiond.sitl.command import READY_LINE, SitlClockError, serve
 
 logger = logging.getLogger(__name__)

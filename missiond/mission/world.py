@@ -1,26 +1,23 @@
-"""The mission's world: the field the sensor measures and the workspace the boat may drive in.
+"""The mission's world from its config: the frame, one origin for every part, the workspace to drive in.
 
-Kept apart from the regressor and planner builders so that checking a config loads neither torch nor zenoh.
+The field itself is built by `missiond.field.build_field`. Kept apart from the regressor and planner
+builders so that checking a config loads neither torch nor zenoh.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
-from typing import TypeVar
+from collections.abc import Sequence
 
 from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
 
-from missiond.config import ConfigError, MissionConfig
-from missiond.field import ScalarField, SyntheticField, SyntheticFieldOptions, load_raster
-from missiond.field.options import FieldOptions
+from missiond.config import MissionConfig
+from missiond.field import ScalarField, as_bounds
 from missiond.field.raster import RasterField
-from missiond.field.types import Bounds
-from missiond.geo import Frame, GeoDataError, frame_from_options, read_areas
+from missiond.geo import Frame, frame_from_options, read_areas
+from missiond.geo.errors import as_config_error
 from missiond.planning import Workspace
-
-T = TypeVar("T")
 
 
 def build_frame(config: MissionConfig, autopilot_origin: tuple[float, float, float] | None = None) -> Frame:
@@ -32,7 +29,7 @@ def build_frame(config: MissionConfig, autopilot_origin: tuple[float, float, flo
     if autopilot_origin is None:
         vehicle = config.sitl if config.mission.vehicle == "sitl" else config.link
         autopilot_origin = (vehicle.origin_lat_deg, vehicle.origin_lon_deg, vehicle.origin_alt_m)
-    return _config_errors(lambda: frame_from_options(config.frame, autopilot_origin))
+    return as_config_error(lambda: frame_from_options(config.frame, autopilot_origin))
 
 
 def align_origins(config: MissionConfig, frame: Frame) -> MissionConfig:
@@ -47,28 +44,6 @@ def align_origins(config: MissionConfig, frame: Frame) -> MissionConfig:
     return dataclasses.replace(config, link=link, sitl=sitl)
 
 
-def build_field(options: FieldOptions, frame: Frame | None = None) -> ScalarField:
-    """A seeded synthetic field, or a raster (`.npz` / GeoTIFF) cropped to `window_m`.
-
-    With `frame`, a raster is placed by its CRS in the mission's local metres (`field.crs` names it when
-    the file does not); without, it keeps the file's own x, y metres.
-    """
-    if options.kind == "raster":
-        window = _bounds(options.window_m) if options.window_m else None
-        return _config_errors(
-            lambda: load_raster(
-                options.path,
-                window,
-                frame=frame,
-                crs=options.crs,
-                value_scale=options.value_scale,
-                value_offset=options.value_offset,
-            )
-        )
-    width, height = options.size_m
-    return SyntheticField(SyntheticFieldOptions(bounds_m=(0.0, 0.0, width, height), seed=options.seed))
-
-
 def build_workspace(config: MissionConfig, field: ScalarField, frame: Frame | None = None) -> Workspace:
     """Bounds (the field's unless set), obstacles from config or GeoJSON, land cells of a raster.
 
@@ -81,7 +56,7 @@ def build_workspace(config: MissionConfig, field: ScalarField, frame: Frame | No
     fence: list[tuple[float, float]] | None = None
     if section.obstacles_geojson and frame is not None:
         path = section.obstacles_geojson
-        areas = _config_errors(lambda: read_areas(path, frame))
+        areas = as_config_error(lambda: read_areas(path, frame))
         obstacles, fence = list(areas.exclusions), areas.fence_vertices()
     if fence is not None and not isinstance(field, RasterField):
         return Workspace(fence, obstacles, section.clearance_m)
@@ -91,20 +66,7 @@ def build_workspace(config: MissionConfig, field: ScalarField, frame: Frame | No
         outside = box(x0 - 1.0, y0 - 1.0, x0 + width + 1.0, y0 + height + 1.0).difference(Polygon(fence))
         obstacles = [*obstacles, outside] if not outside.is_empty else list(obstacles)
     if isinstance(field, RasterField):
-        window = _bounds(section.bounds_m) if section.bounds_m else None
+        window = as_bounds(section.bounds_m) if section.bounds_m else None
         return Workspace.from_raster(field, section.clearance_m, window_m=window, obstacles=obstacles)
-    bounds = _bounds(section.bounds_m) if section.bounds_m else field.bounds_m
+    bounds = as_bounds(section.bounds_m) if section.bounds_m else field.bounds_m
     return Workspace(bounds, obstacles, section.clearance_m)
-
-
-def _config_errors(build: Callable[[], T]) -> T:
-    """Bad geodata as the config's one-line error (exit code 2), naming the key."""
-    try:
-        return build()
-    except GeoDataError as exc:
-        raise ConfigError(exc.key, exc.problem) from exc
-
-
-def _bounds(values: tuple[float, ...]) -> Bounds:
-    x0, y0, width, height = values
-    return (x0, y0, width, height)

@@ -11,10 +11,11 @@ import rasterio
 import xarray as xr
 
 from missiond.config import ConfigError, load_config
+from missiond.field import build_field
 from missiond.field.raster import RasterField
 from missiond.geo import MapMetadata, SurveyRecorder, parse_crs
 from missiond.mission.builders import build_regressor
-from missiond.mission.world import align_origins, build_field, build_frame, build_workspace
+from missiond.mission.world import align_origins, build_frame, build_workspace
 
 SWAN = "swan-sc2010/melville-2km-4m.npz"
 HOME = (-32.0162, 115.8002)  # the south-west corner of melville-2km-4m

@@ -35,7 +35,6 @@ from missiond.config import ConfigError, MissionConfig
 from missiond.field import build_field
 from missiond.field.types import grid_points
 from missiond.geo import MapMetadata, SurveyRecorder
-from missiond.mission.autopilot_origin import with_autopilot_origin
 from missiond.mission.builders import build_planner
 from missiond.mission.commands import CommandDesk
 from missiond.mission.gcs_report import GcsReport
@@ -50,7 +49,7 @@ from missiond.mission.samples import Sample, SampleLedger, Validator
 from missiond.mission.sitl_process import SitlProcess, sitl_at_clock
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
-from missiond.mission.world import align_origins, build_frame, build_workspace
+from missiond.mission.world import align_origins, build_frame, build_workspace, with_autopilot_origin
 from missiond.planning import PlanningError, RandomPlanner, RandomPlannerOptions, Route
 from missiond.ports import free_udp_port
 from missiond.systemd import notify

@@ -1,5 +1,7 @@
 """The mission's world from its config: the frame, one origin for every part, the workspace to drive in.
 
+A real vehicle whose `[frame]` names no origin takes the autopilot's (`with_autopilot_origin`).
+
 The field itself is built by `missiond.field.build_field`. Kept apart from the regressor and planner
 builders so that checking a config loads neither torch nor zenoh.
 """
@@ -12,6 +14,7 @@ from collections.abc import Sequence
 from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
 
+from missiond.clock import ScaledClock
 from missiond.config import MissionConfig
 from missiond.field import ScalarField, as_bounds
 from missiond.field.raster import RasterField
@@ -30,6 +33,26 @@ def build_frame(config: MissionConfig, autopilot_origin: tuple[float, float, flo
         vehicle = config.sitl if config.mission.vehicle == "sitl" else config.link
         autopilot_origin = (vehicle.origin_lat_deg, vehicle.origin_lon_deg, vehicle.origin_alt_m)
     return as_config_error(lambda: frame_from_options(config.frame, autopilot_origin))
+
+
+def needs_autopilot_origin(config: MissionConfig) -> bool:
+    """True for a real vehicle whose `[frame]` names no origin."""
+    return config.mission.vehicle == "mavlink" and config.frame.origin_lat_deg is None
+
+
+async def with_autopilot_origin(config: MissionConfig) -> MissionConfig:
+    """`config` with `[frame]`'s origin from the autopilot if it has none; unchanged when none came."""
+    if not needs_autopilot_origin(config):
+        return config
+    # Imported here: the MAVLink stack is loaded for a real vehicle only, never to check a config.
+    from missiond.vehicle.autopilot_origin import autopilot_origin
+
+    origin = await autopilot_origin(config.link, ScaledClock(config.clock.spec.scale))
+    if origin is None:
+        return config
+    lat, lon, alt = origin
+    frame = dataclasses.replace(config.frame, origin_lat_deg=lat, origin_lon_deg=lon, origin_alt_m=alt)
+    return dataclasses.replace(config, frame=frame)
 
 
 def align_origins(config: MissionConfig, frame: Frame) -> MissionConfig:

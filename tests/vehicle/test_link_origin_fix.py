@@ -10,7 +10,7 @@ from missiond.clock import ScaledClock
 from missiond.config import MissionConfig
 from missiond.config.mission_options import MissionOptions
 from missiond.geo import FrameOptions, origin_from_mavlink
-from missiond.mission.autopilot_origin import with_autopilot_origin
+from missiond.mission.world import with_autopilot_origin
 from missiond.ports import free_udp_port
 from missiond.vehicle.link import MavlinkLink
 from missiond.vehicle.options import LinkOptions

@@ -7,8 +7,10 @@ Two ways to fly, as in the paper:
 
 - continuous (ours, random, lawnmower): a GP batch every `update_period_s`; when `replan_at_fraction`
   of the newest plan is driven, the next one is planned from the route's end on the newest map and
-  spliced on; the boat never stops. Planning takes no mission time here: a plan whose wall time is
-  longer than the boat needs to reach the route's end would have been late on a boat, and is counted.
+  spliced on; the boat never stops. When a plan is due, the splice and the missed deadlines are the
+  daemon's own `ReplanPolicy` (`missiond.mission.replan_policy`), asked every step. Planning takes no
+  mission time here: a plan whose CPU time is longer than the boat needs to reach the route's end
+  would have been late on a boat, and is counted.
 - stop-and-go (RIG-tree, receding horizon): drive `replan_at_fraction` of the plan, HOLD, wait until
   the boat is still, learn the batch, plan from where it stands, drive on. The time from the HOLD
   command to moving again counts against the time budget (`stopped_s`).
@@ -27,19 +29,23 @@ import math
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from missiond.bench.grid import ExactReduction, RunSpec
 from missiond.bench.lockstep import Lockstep
-from missiond.bench.mapping import BenchMapper, Evaluator, build_regressor
+from missiond.bench.mapping import BenchMapper, Evaluator
 from missiond.clock import LockstepClock
 from missiond.config import MissionConfig
 from missiond.field.types import ScalarField
+from missiond.gp.options import ModelName
+from missiond.mission.builders import build_regressor
+from missiond.mission.replan_policy import MIN_PLAN_M, ReplanCounts, ReplanPolicy
 from missiond.options import Options, option
 from missiond.planning import PlanningError, RandomPlanner, Route, Workspace
+from missiond.planning.flat_belief import FlatBelief
 from missiond.planning.protocol import Belief, Planner
 from missiond.planning.random_planner import RandomPlannerOptions
 from missiond.ports import free_udp_port
@@ -69,38 +75,6 @@ class EpisodeOptions(Options):
     max_settle_s: float = option(20.0, 0.0, 600.0, doc="stop-and-go: longest wait for the boat to be still")
 
 
-def splice(route: FloatArray, waypoint_index: int, plan: FloatArray) -> FloatArray:
-    """The route from the segment the boat is on to the end of `plan`, which starts at the route's end.
-
-    The mission's replanner splices the same way; kept here so the benchmark's replanning rule is
-    written where it is measured.
-    """
-    keep = route[max(waypoint_index - 1, 0) :]
-    if len(keep) == 0:
-        return np.asarray(plan, dtype=np.float64)
-    return np.vstack([keep, np.asarray(plan, dtype=np.float64)[1:]])
-
-
-def deadline_counts(budget_after_route_m: float, margin_m: float) -> bool:
-    """Whether the end of the boat's route is a replan deadline that can be missed.
-
-    It is one only while the boat could still drive on after it: more budget (time and distance) left
-    past the route's end than `margin_m`, the shortest plan the follower can drive (its switch radius
-    and a second at cruise speed). In the last seconds of a mission no plan could be driven, so a route
-    ending there, or a plan finishing after it, misses nothing.
-    """
-    return budget_after_route_m > margin_m
-
-
-class FlatBelief:
-    """Equal variance everywhere: before any data every place is as informative."""
-
-    def predict(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Zero mean, unit variance."""
-        n = np.asarray(xs).reshape(-1, 2).shape[0]
-        return np.zeros(n), np.ones(n)
-
-
 @dataclass
 class World:
     """The field, the workspace and the scoring grid, shared by every run of a config."""
@@ -121,9 +95,6 @@ class Recorder:
     samples: int = 0
     plan_s: float = 0.0
     eval_s: float = 0.0
-    replans: int = 0
-    replans_failed: int = 0
-    missed_deadlines: int = 0
     late_gp_updates: int = 0
     stopped_s: float = 0.0
     stops: int = 0
@@ -155,23 +126,28 @@ class Episode:
         )
         self.planner_options = planner_options
         self.planner: Planner = planner_options.build(world.workspace)
+        gp_options = dataclasses.replace(config.gp, model=cast(ModelName, spec.mapper), seed=spec.seed)
         self.mapper = BenchMapper(
             spec.mapper,
-            build_regressor(config.gp, spec.mapper, spec.seed),
+            build_regressor(gp_options, capped_by_steps=True),  # deterministic: no wall-clock cap
             reduction if spec.mapper == "exact" else None,
         )
         self.rec = Recorder()
         self.duration_s = config.mission.duration_s
         self.speed_mps = config.guidance.cruise_speed_mps
         self.budget_m = min(config.mission.budget_m, self.speed_mps * self.duration_s)
-        self.planned_m = 0.0
-        self.route: FloatArray = np.empty((0, 2))
-        self.newest_plan_m = 0.0
         self.readings: list[SensorReading] = []
         self.depth = config.mission.sensor_name == "depth"
         self.survey_s = max(config.mission.initial_survey_s, 2.0 * config.gp.update_period_s)
-        # A short plan must be replaced before the follower counts its end as reached.
-        self.replan_margin_m = config.guidance.switch_radius_m + self.speed_mps
+        self.replans = ReplanCounts()
+        self.policy = ReplanPolicy(
+            planner_options.replan_at_fraction,
+            self.replans,
+            horizon_m=planner_options.decision_radius_m,
+            # a short plan must be replaced before the follower counts its end as reached
+            margin_m=config.guidance.switch_radius_m + self.speed_mps,
+            speed_mps=self.speed_mps,
+        )
 
     # -- the mission --------------------------------------------------------------------------------
 
@@ -210,8 +186,7 @@ class Episode:
         assert link.last_fix is not None
         start = self.world.workspace.nearest_free_point(link.last_fix.xy)
         survey = self._survey(start)
-        self._take_route(survey)
-        await step.until(follower.start(self.route.tolist()))
+        await step.until(follower.start(self.policy.start(survey).tolist()))
         self.rec.t0_s = step.clock.now_s()
         self.rec.next_track_s = self.rec.t0_s
         self.readings.clear()  # what came before the mission started is not mission data
@@ -241,9 +216,6 @@ class Episode:
     async def _continuous(self, step: Lockstep, link: MavlinkLink, follower: PathFollower) -> None:
         period_s = self.config.gp.update_period_s
         next_update_s = math.inf  # Algorithm 1: the first update learns the initial trajectory (below)
-        fraction = self.planner_options.replan_at_fraction
-        horizon_m = self.planner_options.decision_radius_m
-        missed_this_route = False
         while self._mission_s(step) < self.duration_s:
             await step.tick()
             now_s = self._after_tick(step, link)
@@ -253,27 +225,17 @@ class Episode:
                 self._learn(now_s, period_s)
             progress = follower.progress
             budget_left_m = self._budget_left_m(now_s, progress.remaining_m)
-            budget_left = budget_left_m > 1.0
-            ended = progress.state == "done" and not missed_this_route
-            if ended and deadline_counts(budget_left_m, self.replan_margin_m):
-                missed_this_route = True
-                self.rec.missed_deadlines += 1
+            if self.policy.watch(progress, budget_left_m):
                 logger.info("%s: the boat reached its route's end at %.1f s", self.spec.run_id, now_s)
-            if not budget_left:
+            if not self.policy.due(progress, budget_left_m):  # planning takes no mission time: no lead
                 continue
-            if progress.remaining_m <= max(
-                self.replan_margin_m, (1.0 - fraction) * min(self.newest_plan_m, horizon_m)
-            ):
-                if not self.mapper.ready:  # Algorithm 1: learn the initial trajectory, then plan
-                    self._drain()
-                    self._learn(now_s, None)
-                    next_update_s = now_s + period_s
-                route = self._plan(self.route[-1], progress.remaining_m, now_s)
-                if route is not None:
-                    self.route = splice(self.route, follower.progress.waypoint_index, route.waypoints)
-                    self.newest_plan_m = route.length_m
-                    follower.set_path(self.route.tolist())
-                    missed_this_route = False
+            if not self.mapper.ready:  # Algorithm 1: learn the initial trajectory, then plan
+                self._drain()
+                self._learn(now_s, None)
+                next_update_s = now_s + period_s
+            route = self._plan(self.policy.route[-1], progress.remaining_m, now_s)
+            if route is not None:
+                follower.set_path(self.policy.splice(route, follower.progress.waypoint_index).tolist())
 
     async def _stop_and_go(self, step: Lockstep, link: MavlinkLink, follower: PathFollower) -> None:
         fraction = 1.0  # the survey is driven to its end
@@ -281,8 +243,9 @@ class Episode:
             await step.tick()
             self._after_tick(step, link)
             progress = follower.progress
-            driven_m = self.newest_plan_m - progress.remaining_m
-            if progress.state != "done" and driven_m < fraction * self.newest_plan_m - 1e-6:
+            newest_plan_m = self.policy.newest_plan_m
+            driven_m = newest_plan_m - progress.remaining_m
+            if progress.state != "done" and driven_m < fraction * newest_plan_m - 1e-6:
                 continue
             if not await self._stop_learn_plan(step, link, follower):
                 return
@@ -301,7 +264,7 @@ class Episode:
                 break
             await step.tick()
             self._after_tick(step, link)
-        if self._budget_left_m(self._mission_s(step), 0.0) <= 1.0:
+        if self._budget_left_m(self._mission_s(step), 0.0) <= MIN_PLAN_M:
             self.rec.stopped_s += step.clock.now_s() - stop_s
             return False
         self._drain()
@@ -312,9 +275,7 @@ class Episode:
         if route is None:
             self.rec.stopped_s += step.clock.now_s() - stop_s
             return False
-        self.route = np.asarray(route.waypoints, dtype=np.float64)
-        self.newest_plan_m = route.length_m
-        follower.set_path(self.route.tolist())
+        follower.set_path(self.policy.restart(route).tolist())
         if follower.state == "paused":
             await step.until(follower.resume())
         else:  # the route had ended: the follower held the boat itself and takes GUIDED back on set_path
@@ -323,11 +284,6 @@ class Episode:
         return True
 
     # -- pieces -------------------------------------------------------------------------------------
-
-    def _take_route(self, route: Route) -> None:
-        self.route = np.asarray(route.waypoints, dtype=np.float64)
-        self.newest_plan_m = route.length_m
-        self.planned_m += route.length_m
 
     def _budget_left_m(self, now_s: float, route_left_m: float) -> float:
         """What may still be planned: the time left at cruise speed, less the route not yet driven.
@@ -350,17 +306,13 @@ class Episode:
             route = None
         seconds = time.process_time() - t0
         self.rec.plan_s += seconds
-        late = remaining_m is not None and seconds > remaining_m / self.speed_mps
-        if late and deadline_counts(budget_m, self.replan_margin_m):
-            self.rec.missed_deadlines += 1
+        if remaining_m is not None and self.policy.late(seconds, remaining_m, budget_m):
             logger.info(
                 "%s: a plan took %.2f s, the route ended in %.1f m", self.spec.run_id, seconds, remaining_m
             )
         if route is None or route.is_empty:
-            self.rec.replans_failed += 1
+            self.policy.failed()
             return None
-        self.rec.replans += 1
-        self.planned_m += route.length_m
         return route
 
     def _learn(self, now_s: float, period_s: float | None) -> None:
@@ -441,9 +393,9 @@ class Episode:
             "eval_s": rec.eval_s,
             "wall_s": wall_s,
             "cpu_s": cpu_s,
-            "replans": rec.replans,
-            "replans_failed": rec.replans_failed,
-            "missed_replan_deadlines": rec.missed_deadlines,
+            "replans": self.replans.replans,
+            "replans_failed": self.replans.replans_failed,
+            "missed_replan_deadlines": self.replans.missed_replan_deadlines,
             "late_gp_updates": rec.late_gp_updates,
             "stops": rec.stops,
             "stopped_s": rec.stopped_s,

@@ -22,15 +22,13 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from missiond.bench.grid import ExactReduction
 from missiond.field.types import ScalarField, grid_points
-from missiond.gp import MapperOptions
-from missiond.gp.options import LearningOptions, ModelName
+from missiond.gp.options import LearningOptions
 from missiond.gp.protocol import Regressor
 from missiond.planning import Workspace
 
@@ -151,20 +149,6 @@ class BenchMapper:
         mean, var = self.regressor.predict(xs)
         seconds = time.perf_counter() - t0
         return np.asarray(mean, np.float64), np.asarray(var, np.float64), seconds
-
-
-def build_regressor(options: MapperOptions, model: str, seed: int) -> Regressor:
-    """The regressor `model` (streaming, exact, svgp) with the [gp] settings, learning capped in steps."""
-    from missiond.gp import SVGP, ExactGP, ExactGPOptions, StreamingSGP, SVGPOptions
-
-    chosen = dataclasses.replace(options, model=cast(ModelName, model), seed=seed)
-    regressor_options = dataclasses.replace(chosen.regressor_options(), max_learning_s=None)
-    learn = chosen.learn_hyperparameters
-    if isinstance(regressor_options, ExactGPOptions):
-        return ExactGP(regressor_options, learn_hyperparameters=learn, seed=seed)
-    if isinstance(regressor_options, SVGPOptions):
-        return SVGP(regressor_options, learn_hyperparameters=learn, seed=seed)
-    return StreamingSGP(regressor_options, learn_hyperparameters=learn, seed=seed)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,8 @@ it: the preflight check needs no torch.
 
 from __future__ import annotations
 
+import dataclasses
+
 from missiond.gp import SVGP, ExactGP, ExactGPOptions, MapperOptions, Regressor, StreamingSGP, SVGPOptions
 from missiond.planning import PlannerOptions, Workspace
 from missiond.planning.protocol import Planner
@@ -13,9 +15,17 @@ from missiond.planning.protocol import Planner
 __all__ = ["build_planner", "build_regressor"]
 
 
-def build_regressor(options: MapperOptions, time_scale: float = 1.0) -> Regressor:
-    """The configured regressor; learning may take its share of the update period at ``time_scale`` x."""
+def build_regressor(
+    options: MapperOptions, time_scale: float = 1.0, *, capped_by_steps: bool = False
+) -> Regressor:
+    """The configured regressor; learning may take its share of the update period at ``time_scale`` x.
+
+    With `capped_by_steps`, learning has no wall-clock cap, only its step limits: the benchmark's runs
+    then give the same numbers on any machine load (a wall cap would stop learning where the CPU is slow).
+    """
     regressor_options = options.regressor_options(time_scale)
+    if capped_by_steps:
+        regressor_options = dataclasses.replace(regressor_options, max_learning_s=None)
     learn, seed = options.learn_hyperparameters, options.seed
     if isinstance(regressor_options, ExactGPOptions):
         return ExactGP(regressor_options, learn_hyperparameters=learn, seed=seed)

@@ -4,13 +4,15 @@ The planner runs in a thread on the newest posterior only (`Mapper.belief`), fro
 so the boat never stops to wait for it. When the boat has driven `replan_at_fraction` of the newest plan,
 the next one is asked for; it is spliced onto the route from the segment the boat is on. A plan that is
 not ready when the boat reaches the end of its route is a *missed deadline*: counted, never hidden (the
-follower holds the boat at the end of its route until the plan comes).
+follower holds the boat at the end of its route until the plan comes). Those rules are the
+`ReplanPolicy`'s (`missiond.mission.replan_policy`), which the benchmark's lockstep episode asks too.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -19,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missiond.clock import Clock
+from missiond.mission.replan_policy import ReplanPolicy
 from missiond.mission.status import MissionStatus
 from missiond.planning import PlanningError, Route
 from missiond.planning.protocol import Belief, Planner
@@ -45,30 +48,14 @@ def lead_m(plan_wall_s: Sequence[float], clock_scale: float, speed_mps: float) -
     return (wall_s * clock_scale + POLL_S) * speed_mps
 
 
-def replan_due(
-    remaining_m: float, newest_plan_m: float, replan_at_fraction: float, lead_m: float = 0.0
-) -> bool:
-    """True once the boat has driven `replan_at_fraction` of the newest plan, or has only `lead_m` left.
-
-    `lead_m` is how far the boat drives while a plan is made (measured): on a slow or loaded computer the
-    next plan is asked for earlier, so it is ready before the route ends.
-    """
-    return remaining_m <= max((1.0 - replan_at_fraction) * newest_plan_m, lead_m)
-
-
-def splice(route: NDArray[np.float64], waypoint_index: int, plan: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The route from the segment the boat is on (the waypoint before `waypoint_index`) to the plan's end.
-
-    `plan` starts at the route's end (it was planned from there); its first point is not repeated.
-    """
-    keep = route[max(waypoint_index - 1, 0) :]
-    if len(keep) == 0:
-        return np.asarray(plan, dtype=np.float64)
-    return np.vstack([keep, np.asarray(plan, dtype=np.float64)[1:]])
-
-
 class Replanner:
-    """Watches the follower and keeps its route extended; `route` is the route being driven."""
+    """Watches the follower and keeps its route extended; `route` is the route being driven.
+
+    The decisions (when a plan is due, the splice, which route ends are missed deadlines) are the
+    `ReplanPolicy`'s, the same the benchmark's lockstep episode asks; this adds the clock (polling in
+    mission time), the planner in a thread, the lead its measured wall time asks for, and the operator
+    (a boat paused or taken over while a plan was made is left alone).
+    """
 
     def __init__(
         self,
@@ -83,28 +70,31 @@ class Replanner:
         on_route: Callable[[Route, NDArray[np.float64]], None],
         speed_mps: float = 1.0,
         clock_scale: float = 1.0,
+        horizon_m: float = math.inf,
+        margin_m: float = 0.0,
     ) -> None:
         self.planner = planner
         self.follower = follower
         self.clock = clock
         self.status = status
         self.belief = belief
-        self.replan_at_fraction = replan_at_fraction
         self.budget_m = budget_m
         self.on_route = on_route
-        self.route: NDArray[np.float64] = np.empty((0, 2))
-        self.newest_plan_m = 0.0
-        self._missed_this_route = False
+        self.policy = ReplanPolicy(
+            replan_at_fraction, status, horizon_m=horizon_m, margin_m=margin_m, speed_mps=speed_mps
+        )
         self.speed_mps = speed_mps
         self.clock_scale = clock_scale
         self._plan_wall_s: deque[float] = deque(maxlen=5)
 
+    @property
+    def route(self) -> NDArray[np.float64]:
+        """The route being driven."""
+        return self.policy.route
+
     def set_initial(self, route: Route) -> None:
         """The first route (the initial survey)."""
-        self.route = np.asarray(route.waypoints, dtype=np.float64)
-        self.newest_plan_m = route.length_m
-        self.status.planned_m += route.length_m
-        self.on_route(route, self.route)
+        self.on_route(route, self.policy.start(route))
 
     async def run(self) -> None:
         """Until cancelled: replan when due, and watch for the boat reaching the end of its route."""
@@ -117,24 +107,20 @@ class Replanner:
 
     async def _deadlines(self) -> None:
         while True:  # apart from the planning loop: a deadline passes while a plan is being made
-            self._watch_deadline(self.follower.progress)
+            if self.policy.watch(self.follower.progress, self._budget_left_m()):
+                logger.warning("replan deadline missed: the boat reached the end of its route and holds")
             await self.clock.sleep(DEADLINE_POLL_S)
 
+    def _budget_left_m(self) -> float:
+        return self.budget_m - self.status.planned_m
+
     def _due(self, progress: FollowerProgress) -> bool:
-        if progress.state not in ("following", "done") or self.belief() is None:
-            return False
-        if self.budget_m - self.status.planned_m <= 0.0:
-            return False
-        return replan_due(progress.remaining_m, self.newest_plan_m, self.replan_at_fraction, self._lead_m())
+        if self.belief() is None:
+            return False  # the first plan waits for the first posterior
+        return self.policy.due(progress, self._budget_left_m(), self._lead_m())
 
     def _lead_m(self) -> float:
         return lead_m(self._plan_wall_s, self.clock_scale, self.speed_mps)
-
-    def _watch_deadline(self, progress: FollowerProgress) -> None:
-        if progress.state == "done" and not self._missed_this_route and self.budget_m > self.status.planned_m:
-            self._missed_this_route = True
-            self.status.missed_replan_deadlines += 1
-            logger.warning("replan deadline missed: the boat reached the end of its route and holds")
 
     def _still_ours(self) -> bool:
         """The mission still has the boat: following, or done and held by our own HOLD.
@@ -153,27 +139,23 @@ class Replanner:
         if belief is None or len(self.route) == 0:
             return None
         start = self.route[-1]
-        budget_m = self.budget_m - self.status.planned_m
+        budget_m = self._budget_left_m()
         began = time.monotonic()
         try:
             route = await asyncio.to_thread(self.planner.plan, start, belief, budget_m)
         except PlanningError as exc:
-            self.status.replans_failed += 1
+            self.policy.failed()
             logger.warning("replan from %s failed: %s", start.tolist(), exc)
             return None
         self._plan_wall_s.append(time.monotonic() - began)  # with the wait for the thread: what it costs
         self.status.last_replan_seconds = route.info.seconds
         if route.is_empty:
-            self.status.replans_failed += 1
+            self.policy.failed()
             logger.info("planner returned no path: %s", route.info.reason)
             return None
         if not self._still_ours():
             return None  # paused or overridden while planning: never take control back with a plan
-        self.status.replans += 1
-        self.status.planned_m += route.length_m
-        self.newest_plan_m = route.length_m
-        self.route = splice(self.route, self.follower.progress.waypoint_index, route.waypoints)
-        self._missed_this_route = False
-        self.follower.set_path(self.route.tolist())
-        self.on_route(route, self.route)
+        whole = self.policy.splice(route, self.follower.progress.waypoint_index)
+        self.follower.set_path(whole.tolist())
+        self.on_route(route, whole)
         return route

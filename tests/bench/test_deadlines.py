@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from missiond.bench.episode import deadline_counts
 from missiond.config import load_config
+from missiond.mission.replan_policy import deadline_counts
 from missiond.vehicle.options import GuidanceOptions
 
 from .test_bench_quick import CONFIG

@@ -20,7 +20,8 @@ from missiond.mission.builders import build_regressor
 from missiond.mission.commands import CommandDesk, parse_command
 from missiond.mission.ingest import PayloadError, parse_sensor_payload
 from missiond.mission.mapquery import MapRequest, MapSelectorError, parse_selector
-from missiond.mission.replanner import lead_m, replan_due, splice
+from missiond.mission.replan_policy import replan_due
+from missiond.mission.replanner import lead_m
 from missiond.mission.samples import Reading, Sample, SampleLedger, Validator
 from missiond.mission.store import MissionStore, StateDirError
 from missiond.mission.worker import (
@@ -31,6 +32,7 @@ from missiond.mission.worker import (
     encode_batch,
     encode_reply,
 )
+from missiond.planning.splice import splice
 
 BOUNDS = (0.0, 0.0, 100.0, 100.0)
 

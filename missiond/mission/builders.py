@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from missiond.gp import SVGP, ExactGP, ExactGPOptions, MapperOptions, Regressor, StreamingSGP, SVGPOptions
+from missiond.gp import MapperOptions, Regressor
+from missiond.gp.registry import regressor_class
 from missiond.planning import PlannerOptions, Workspace
 from missiond.planning.protocol import Planner
 
@@ -26,12 +27,8 @@ def build_regressor(
     regressor_options = options.regressor_options(time_scale)
     if capped_by_steps:
         regressor_options = dataclasses.replace(regressor_options, max_learning_s=None)
-    learn, seed = options.learn_hyperparameters, options.seed
-    if isinstance(regressor_options, ExactGPOptions):
-        return ExactGP(regressor_options, learn_hyperparameters=learn, seed=seed)
-    if isinstance(regressor_options, SVGPOptions):
-        return SVGP(regressor_options, learn_hyperparameters=learn, seed=seed)
-    return StreamingSGP(regressor_options, learn_hyperparameters=learn, seed=seed)
+    build = regressor_class(options.model)
+    return build(regressor_options, learn_hyperparameters=options.learn_hyperparameters, seed=options.seed)
 
 
 def build_planner(section: PlannerOptions, workspace: Workspace) -> Planner:

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args, get_type_hints
 
 from missiond.options import InvalidOptionError, Options, option
-from missiond.planning.lawnmower import Lawnmower, LawnmowerOptions
+from missiond.planning.lawnmower import LawnmowerOptions
 from missiond.planning.protocol import Planner
-from missiond.planning.random_planner import RandomPlanner, RandomPlannerOptions
-from missiond.planning.rig_tree import RIGTree, RIGTreeOptions
-from missiond.planning.rrt_star import InformativeRRTStar, RRTStarOptions
+from missiond.planning.random_planner import RandomPlannerOptions
+from missiond.planning.rig_tree import RIGTreeOptions
+from missiond.planning.rrt_star import RRTStarOptions
 from missiond.planning.workspace import Workspace
 
 
@@ -103,11 +103,8 @@ class PlannerOptions(Options):
         return LawnmowerOptions(line_spacing_m=self.line_spacing_m, seed=self.seed)
 
     def build(self, workspace: Workspace) -> Planner:
-        """The planner of `kind` in `workspace`."""
-        if self.kind == "rigtree":
-            return RIGTree(workspace, self.rig_tree())
-        if self.kind == "random":
-            return RandomPlanner(workspace, self.random())
-        if self.kind == "lawnmower":
-            return Lawnmower(workspace, self.lawnmower())
-        return InformativeRRTStar(workspace, self.rrt_star())
+        """The planner of `kind` in `workspace` (`missiond.planning.registry.PLANNERS`)."""
+        # Imported here: the registry imports this module for the options methods its entries name.
+        from missiond.planning.registry import build_planner
+
+        return build_planner(self, workspace)

@@ -1,0 +1,173 @@
+"""What a mission leaves in its state dir, and the summary it prints.
+
+While it runs: every accepted sample into `samples.csv`, the boat's track and the planned routes (for
+`track.geojson`), through the `SurveyRecorder`. At the end, whatever the outcome: `gp-state.bin` and
+`map.npz` (the newest belief), `map.tif`, `map.nc` and `track.geojson` (a failure to write them is
+logged, never fatal), the RMSE against the simulated field, and `status.json`, written atomically.
+Times in the survey files are UTC seconds: mission-clock times are moved by `epoch_s`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.field.types import ScalarField, grid_points
+from missiond.geo import MapMetadata, SurveyRecorder
+from missiond.mission.mapper import Belief, map_npz
+from missiond.mission.samples import Sample
+from missiond.mission.status import MissionStatus
+from missiond.planning import Workspace
+from missiond.vehicle.link import PositionFix
+
+logger = logging.getLogger(__name__)
+
+RMSE_GRID = 100
+"""Cells a side of the RMSE grid, as in the paper (100 x 100)."""
+SURVEY_METHODS = {
+    "streaming": "streaming sparse Gaussian process (Bui, Nguyen and Turner 2017)",
+    "exact": "exact Gaussian process regression",
+    "svgp": "stochastic variational Gaussian process (Hensman, Fusi and Lawrence 2013)",
+}
+"""The method each `gp.model` names in the survey files' attributes."""
+
+
+class Fixes(Protocol):
+    """The newest position fix (the link's): what a MAVLink reading was placed by."""
+
+    @property
+    def last_fix(self) -> PositionFix | None:
+        """The newest fix, None before the first."""
+        ...
+
+
+class Outputs:
+    """The survey files as the mission goes, the state dir's files at its end, the printed summary."""
+
+    def __init__(
+        self,
+        state_dir: Path,
+        recorder: SurveyRecorder,
+        workspace: Workspace,
+        *,
+        epoch_s: float,
+        gp_model: str,
+        sensor_name: str,
+        vehicle_id: str,
+        truth: ScalarField | None = None,
+    ) -> None:
+        self.state_dir = state_dir
+        self.recorder = recorder
+        self.workspace = workspace
+        self.epoch_s = epoch_s
+        self.gp_model = gp_model
+        self.sensor_name = sensor_name
+        self.vehicle_id = vehicle_id
+        self.truth = truth
+        """The simulated field (None on a real boat: no truth to score the map against)."""
+        self.fixes: Fixes | None = None
+
+    # -- while the mission runs --------------------------------------------------------------------
+
+    def sample(self, sample: Sample) -> None:
+        """Log an accepted sample (and, for the autopilot's, the track point it was taken at)."""
+        if sample.source != "mavlink":  # external drivers stamp their readings in Unix seconds
+            self.recorder.sample(sample.t_s, sample.x_m, sample.y_m, sample.value)
+            return
+        time_s = self.epoch_s + sample.t_s  # the autopilot's readings carry mission-clock time
+        fix = self.fixes.last_fix if self.fixes is not None else None  # the fix the reading was placed by
+        self.recorder.sample(time_s, sample.x_m, sample.y_m, sample.value, fix.fix_type if fix else -1)
+        self.recorder.position(time_s, sample.x_m, sample.y_m)  # the track as dense as the samples
+
+    def position(self, fix: PositionFix) -> None:
+        """A point of the driven track."""
+        self.recorder.position(self.epoch_s + fix.time_s, fix.x_m, fix.y_m)
+
+    def planned(self, clock_s: float, waypoints: NDArray[np.float64], info: dict[str, Any]) -> None:
+        """A route planned at `clock_s` (mission clock)."""
+        self.recorder.planned(self.epoch_s + clock_s, waypoints, info)
+
+    # -- the end -----------------------------------------------------------------------------------
+
+    async def save(self, belief: Belief | None, status: MissionStatus) -> None:
+        """The model's files, the survey files and the RMSE (into `status`), then `status.json`."""
+        if belief is not None:
+            (self.state_dir / "gp-state.bin").write_bytes(belief.state)
+            (self.state_dir / "map.npz").write_bytes(await asyncio.to_thread(map_npz, belief, self.workspace))
+            await asyncio.to_thread(self.write_survey, belief, status.samples_used)
+            status.rmse = await asyncio.to_thread(self.rmse, belief)
+        else:
+            self.recorder.close()  # nothing learned: samples.csv is all there is
+        self.write_status(status)
+
+    def write_status(self, status: MissionStatus) -> None:
+        """`status.json`, replaced atomically (a reader never sees half of it)."""
+        path = self.state_dir / "status.json"
+        temporary = path.with_suffix(".tmp")
+        temporary.write_text(json.dumps(status.to_dict(), indent=2))
+        temporary.replace(path)
+
+    def write_survey(self, belief: Belief, samples_used: int) -> None:
+        """map.tif, map.nc and track.geojson beside samples.csv; a failure is logged, never fatal."""
+        from missiond.gp._base import learned_values
+
+        depth = self.sensor_name == "depth"
+        metadata = MapMetadata(
+            method=SURVEY_METHODS.get(self.gp_model, self.gp_model),
+            model=self.gp_model,
+            quantity="elevation" if depth else self.sensor_name,
+            units="m" if depth else "",
+            hyperparameters=learned_values(belief.model),  # with the texture sd the variance includes
+            extra={"vehicle_id": self.vehicle_id, "samples_used": samples_used},
+        )
+        try:
+            bounds = self.workspace.bounds_m
+            self.recorder.finish(belief.model.predict, self.workspace.points_free, bounds, metadata)
+        except (OSError, ValueError) as exc:
+            logger.warning("survey files not written in %s: %s", self.state_dir, exc)
+
+    def rmse(self, belief: Belief) -> float:
+        """RMSE of the map against the simulated field on a 100 x 100 grid of water cells (NaN: no truth)."""
+        if self.truth is None:
+            return math.nan
+        _, _, points = grid_points(self.workspace.bounds_m, RMSE_GRID, RMSE_GRID)
+        truth = self.truth.sample(points)
+        water = np.isfinite(truth)
+        mean, _ = belief.model.predict(points[water])
+        return float(np.sqrt(np.mean((np.asarray(mean) - truth[water]) ** 2)))
+
+
+def summary(status: MissionStatus, state_dir: Path) -> str:
+    """The table printed when the mission ends."""
+    s = status
+    rows = [
+        ("vehicle", s.vehicle_id),
+        ("phase", s.phase + (f" ({s.reason})" if s.reason else "")),
+        ("mission time", f"{s.mission_time_s:.0f} s"),
+        ("travelled", f"{s.travelled_m:.0f} m"),
+        (
+            "samples used / accepted / received",
+            f"{s.samples_used} / {s.samples_accepted} / {s.samples_received}",
+        ),
+        ("samples rejected", json.dumps(s.samples_rejected) if s.samples_rejected else "none"),
+        ("GP updates (failed)", f"{s.gp_updates} ({s.gp_updates_failed})"),
+        ("GP worker restarts", str(s.worker_restarts)),
+        ("inducing points", str(s.inducing_points)),
+        (
+            "replans (failed, missed deadlines)",
+            f"{s.replans} ({s.replans_failed}, {s.missed_replan_deadlines})",
+        ),
+        ("loop lag p50 / p99", f"{s.loop_lag_p50_ms:.1f} / {s.loop_lag_p99_ms:.1f} ms"),
+        ("mean entropy", f"{s.mean_entropy_nats:.3f} nats"),
+        ("RMSE vs simulated field", f"{s.rmse:.3f}"),
+        ("state", str(state_dir)),
+    ]
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)

@@ -1,0 +1,80 @@
+"""The mission's record alone: a new mission's meta, what `--resume` restores, how the end is recorded."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from missiond.config import MissionConfig
+from missiond.mission.resume import ResumePoint, close_record, open_record
+from missiond.mission.samples import Sample, SampleLedger, Validator
+from missiond.mission.status import MissionStatus
+from missiond.mission.store import MissionStore
+from missiond.vehicle.options import GcsOptions
+
+KEY = "cd" * 32
+
+
+def _ledger() -> SampleLedger:
+    return SampleLedger(Validator((0.0, 0.0, 100.0, 100.0), (-50.0, 50.0), fix_max_age_s=2.0))
+
+
+def _config() -> MissionConfig:
+    return dataclasses.replace(MissionConfig(), gcs=GcsOptions(signing_key_hex=KEY))
+
+
+def test_a_new_mission_records_its_config_without_the_signing_key(tmp_path: Path) -> None:
+    """A new record is `running`, keeps the config, never the GCS key, and starts from nothing."""
+    store = MissionStore.open(tmp_path, resume=False)
+    status = MissionStatus("usv1")
+    point = open_record(store, _config(), _ledger(), status, resume=False)
+    assert point == ResumePoint()
+    assert store.get_meta("state") == "running"
+    config = store.get_meta("config")
+    assert config is not None
+    assert KEY not in config
+    assert json.loads(config)["mission"]["vehicle_id"] == "usv1"
+    assert not status.resumed
+    store.close()
+
+
+def test_resume_restores_the_counters_the_checkpoint_and_the_unlearned_samples(tmp_path: Path) -> None:
+    """After a run that learned 3 of 7 samples, `--resume` puts back the 4 and the spent time and distance."""
+    store = MissionStore.open(tmp_path, resume=False)
+    open_record(store, _config(), _ledger(), MissionStatus("usv1"), resume=False)
+    store.add_samples([Sample(i, float(i), 1.0, 2.0, 0.5, "a") for i in range(1, 8)])
+    store.checkpoint(2, [1, 2, 3], 3, b"posterior-2")
+    store.save_progress({"mission_time_s": 120.0, "travelled_m": 80.0, "samples_rejected": {"stale fix": 2}})
+    store.close()
+
+    reopened = MissionStore.open(tmp_path, resume=True)
+    ledger, status = _ledger(), MissionStatus("usv1")
+    point = open_record(reopened, _config(), ledger, status, resume=True)
+    assert point == ResumePoint((2, b"posterior-2"), 120.0, 80.0)
+    assert (ledger.used, ledger.pending, ledger.rejected_total) == (3, 4, 2)
+    assert ledger.balanced()
+    assert ledger.next_batch_id == 3
+    assert ledger.next_sample_id == 8
+    assert (status.resumed, status.samples_accepted, status.samples_used, status.planned_m) == (
+        True,
+        7,
+        3,
+        80.0,
+    )
+    reopened.close()
+
+
+def test_only_a_done_mission_closes_its_record(tmp_path: Path) -> None:
+    """`done` closes the record; `stopped` leaves it resumable; both keep the final progress."""
+    for phase, state in (("done", "done"), ("stopped", "running")):
+        state_dir = tmp_path / phase
+        store = MissionStore.open(state_dir, resume=False)
+        open_record(store, _config(), _ledger(), MissionStatus("usv1"), resume=False)
+        status = MissionStatus("usv1", phase=phase, mission_time_s=42.0, travelled_m=9.0)  # type: ignore[arg-type]
+        close_record(store, status)
+        reopened = MissionStore.open(state_dir, resume=True)
+        assert reopened.get_meta("state") == state
+        assert reopened.get_meta("outcome") == phase
+        assert reopened.resumed().progress["mission_time_s"] == 42.0
+        reopened.close()

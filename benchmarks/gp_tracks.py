@@ -57,6 +57,7 @@ from missiond.gp import (
     StreamingSGP,
     StreamingSGPOptions,
 )
+from missiond.gp._base import learned_values
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -208,7 +209,9 @@ def run_streaming(
         n = i + BATCH
         if n in sizes:
             out[n] = scores(gp, grid, truth, seconds)
-            out[n].extra = {"m": rep.m_inducing, "hyper": rep.hyperparameters.to_dict()}
+            # the status's summary (an attentive kernel's lengthscale range, not its network weights)
+            hyper = {k: v for k, v in learned_values(gp).items() if v is not None}
+            out[n].extra = {"m": rep.m_inducing, "hyper": hyper}
     stats = {"mean_steps": float(np.mean(steps)), "stop_reasons": reasons, "worst_update_s": worst}
     return out, stats
 

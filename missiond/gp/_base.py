@@ -13,46 +13,68 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp._types import FloatArray, to_tensor
+from missiond.gp.attentive import initial_parameters, kernel_for, lengthscale_summary
 from missiond.gp.hyperparameters import Hyperparameters, tensors
 from missiond.gp.inducing import KernelFn
-from missiond.gp.kernel import KernelName, covariance
+from missiond.gp.kernel import covariance
 from missiond.gp.learning import NOT_LEARNED, LearningResult
-from missiond.gp.options import LearningOptions
+from missiond.gp.options import LearningOptions, ModelKernel
 from missiond.gp.report import UpdateReport
 from missiond.gp.validation import check_batch, check_inducing, check_points
 
 
-def initial_hyperparameters(y: FloatArray, options: LearningOptions) -> Hyperparameters:
+def initial_hyperparameters(y: FloatArray, options: LearningOptions, seed: int = 0) -> Hyperparameters:
     """Hyperparameters from the first batch when none are given.
 
     Prior mean: the batch mean (then learned, with ``learn_mean``; a zero prior mean is wrong for
     bathymetry at -10 m). Outputscale: the batch variance; noise: ``initial_noise_fraction`` of its
     standard deviation; lengthscale: ``initial_lengthscale_m``. All clipped to the learning bounds.
     With ``detail_lengthscale_m``, the detail kernel starts there with ``detail_fraction`` of the variance.
+    With the attentive kernel, its network starts from ``seed`` (:func:`with_network`).
     """
     b = options.bounds()
     var = _clip(float(np.var(y)) if y.size > 1 else 0.0, b.outputscale)
     sd = _clip(options.initial_noise_fraction * math.sqrt(var), b.noise_sd)
     ls = _clip(options.initial_lengthscale_m, b.lengthscale_m)
     if options.detail_lengthscale_m is None:
-        return Hyperparameters((ls, ls), var, sd, float(np.mean(y)))
+        return with_network(Hyperparameters((ls, ls), var, sd, float(np.mean(y))), options, seed)
     dls = _clip(options.detail_lengthscale_m, b.lengthscale_m)
     dvar = _clip(options.detail_fraction * var, b.outputscale)
     return Hyperparameters((ls, ls), var, sd, float(np.mean(y)), (dls, dls), dvar)
+
+
+def with_network(h: Hyperparameters, options: LearningOptions, seed: int) -> Hyperparameters:
+    """``h`` with the attentive kernel's seeded initial network, if the options ask for it and it has none."""
+    if options.kernel != "attentive" or h.attentive is not None:
+        return h
+    o = options
+    net = initial_parameters(
+        o.attentive_lengthscales_m, o.attentive_count, o.attentive_hidden, o.attentive_input_scale_m,
+        o.attentive_base, seed,
+    )  # fmt: skip
+    return dataclasses.replace(h, attentive=net)
+
+
+def extent_m(x: FloatArray) -> float:
+    """The diagonal of the bounding box of the points ``x`` (n, 2), metres (0 for fewer than two)."""
+    if x.shape[0] < 2:
+        return 0.0
+    return float(np.hypot(*(x.max(axis=0) - x.min(axis=0))))
 
 
 def _clip(value: float, bounds: tuple[float, float]) -> float:
     return min(max(value, bounds[0]), bounds[1])
 
 
-def numpy_kernel(h: Hyperparameters, kernel: KernelName = "rbf") -> KernelFn:
+def numpy_kernel(h: Hyperparameters, kernel: ModelKernel = "rbf") -> KernelFn:
     """k(a, b) on numpy arrays of centred metres, at fixed hyperparameters."""
     ls, os, _ = tensors(h)
+    kern_t = kernel_for(kernel, h)
 
     def kern(a: FloatArray, b: FloatArray) -> FloatArray:
         with torch.no_grad():
             return np.asarray(
-                covariance(kernel, to_tensor(a), to_tensor(b), ls, os).numpy(), dtype=np.float64
+                covariance(kern_t, to_tensor(a), to_tensor(b), ls, os).numpy(), dtype=np.float64
             )
 
     return kern
@@ -87,12 +109,30 @@ def micro_scale_variance(noise_var: float, sensor_noise_sd: float | None) -> flo
 def learned_values(model: Any) -> dict[str, Any]:
     """A regressor's hyperparameters as plain values, with the texture sd its variance includes.
 
-    For the status and the map files' attributes; empty before any data.
+    For the status and the map files' attributes; empty before any data. The attentive kernel's network
+    weights are summarised, not listed: the range of its effective lengthscale over the inducing points
+    (or the data a model without inducing points keeps), min / median / max metres.
     """
     hyper = getattr(model, "hyperparameters", None)
     if not isinstance(hyper, Hyperparameters):
         return {}
-    return {**dataclasses.asdict(hyper), "micro_scale_sd": getattr(model, "micro_scale_sd", None)}
+    values = {**dataclasses.asdict(hyper), "micro_scale_sd": getattr(model, "micro_scale_sd", None)}
+    values.pop("attentive")
+    if hyper.attentive is not None:
+        values.pop("lengthscale_m")  # unused by the attentive kernel
+        values["effective_lengthscale_m"] = lengthscale_summary(hyper.attentive, _places(model))
+    return values
+
+
+def _places(model: Any) -> torch.Tensor:
+    """Where a model's map is anchored, in its centred frame: inducing points, else its data."""
+    origin = getattr(model, "_origin", None)
+    pts = getattr(model, "inducing_points", None)
+    if pts is None or len(pts) == 0:
+        pts = getattr(model, "_x", np.zeros((0, 2)))
+    if origin is None:
+        return torch.zeros(0, 2, dtype=torch.float64)
+    return to_tensor(np.asarray(pts, dtype=np.float64) - origin)
 
 
 def inducing_target(ratio: float, max_inducing: int, n_seen: int, tolerance: float | None) -> int:
@@ -170,7 +210,7 @@ class RegressorBase:
         return self._hyper
 
     @property
-    def kernel(self) -> KernelName:
+    def kernel(self) -> ModelKernel:
         """The covariance function's name."""
         return self.options.kernel
 
@@ -202,7 +242,8 @@ class RegressorBase:
         t0 = time.perf_counter()
         xa, ya = check_batch(x, y)
         do_learn = self.learn_hyperparameters if learn is None else bool(learn)
-        h = self._hyper or initial_hyperparameters(ya, self.options)
+        h = self._hyper or initial_hyperparameters(ya, self.options, self.seed)
+        h = with_network(h, self.options, self.seed)  # given hyperparameters without a network
         if self._origin is not None:
             origin = self._origin
         else:  # centred coordinates: the kernel's expansion loses digits far from the origin

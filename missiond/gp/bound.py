@@ -15,7 +15,8 @@ from typing import Any
 
 import torch
 
-from missiond.gp.kernel import KernelName, covariance, prior_variance
+from missiond.gp.attentive import Kernel
+from missiond.gp.kernel import covariance, prior_variance
 from missiond.gp.linalg import robust_cholesky, tri_solve, tri_solve_t
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -106,7 +107,7 @@ def online_bound(
     old: OldSummary | None,
     jitter: Jitter,
     prefix: bool = False,
-    kernel: KernelName = "rbf",
+    kernel: Kernel = "rbf",
     with_mean: bool = False,
 ) -> BoundResult:
     r"""The collapsed online bound F and the new posterior, as the reference implementation computes it.
@@ -198,7 +199,7 @@ def prefix_bound_value(
     noise_sd: torch.Tensor,
     old: OldSummary,
     jitter: Jitter,
-    kernel: KernelName = "rbf",
+    kernel: Kernel = "rbf",
 ) -> torch.Tensor:
     r"""The online bound for Z_b = [Z_a; Z_new], in a form built for its gradient (learning steps).
 
@@ -286,7 +287,7 @@ def extend_posterior(
     noise_sd: torch.Tensor,
     old: OldSummary,
     jitter: Jitter,
-    kernel: KernelName = "rbf",
+    kernel: Kernel = "rbf",
     with_mean: bool = False,
 ) -> BoundResult:
     r"""The same bound and posterior when Z_b = [Z_a; Z_new] and the hyperparameters are unchanged.
@@ -393,7 +394,7 @@ def predict(
     lengthscale: torch.Tensor,
     outputscale: torch.Tensor,
     chunk: int = 4096,
-    kernel: KernelName = "rbf",
+    kernel: Kernel = "rbf",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Latent mean (centred) and variance at ``xs``, in chunks to bound memory; variance clamped >= 0."""
     means, variances = [], []

@@ -12,8 +12,9 @@ import numpy.typing as npt
 import torch
 
 from missiond.gp import state as state_io
-from missiond.gp._base import MeanShift, RegressorBase, prior_prediction
+from missiond.gp._base import MeanShift, RegressorBase, extent_m, prior_prediction
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
+from missiond.gp.attentive import AttentiveKernel, Kernel, kernel_for
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.kernel import (
     KernelName,
@@ -80,15 +81,43 @@ def profiled_lml(
     noise_sd: torch.Tensor,
     jitter: float,
     max_jitter: float,
-    kernel: KernelName = "rbf",
+    kernel: Kernel = "rbf",
     profile_mean: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
     """:func:`log_marginal_likelihood` and the mean shift δ it took (0 without ``profile_mean``)."""
+    if isinstance(kernel, AttentiveKernel):
+        return _attentive_lml(X, Y, kernel, outputscale, noise_sd, jitter, max_jitter, profile_mean)
     box: dict[str, Any] = {}
     value: torch.Tensor = _ExactLML.apply(  # type: ignore[no-untyped-call]
         lengthscale, outputscale, noise_sd, X, Y, jitter, max_jitter, kernel, profile_mean, box
     )
     return value, box["L"], box["alpha"], float(box["jitter"]), float(box["delta"])
+
+
+def _attentive_lml(
+    X: torch.Tensor,
+    Y: torch.Tensor,
+    kernel: AttentiveKernel,
+    outputscale: torch.Tensor,
+    noise_sd: torch.Tensor,
+    jitter: float,
+    max_jitter: float,
+    profile_mean: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
+    """The same value, alpha and shift for the attentive kernel, differentiated by autograd."""
+    Ky = kernel.matrix(X, X, outputscale)
+    Ky = Ky + (noise_sd * noise_sd) * torch.eye(X.shape[0], dtype=X.dtype)
+    L, j = robust_cholesky(Ky, float(outputscale.detach()), jitter, max_jitter, "K + noise (exact GP)")
+    delta = 0.0
+    if profile_mean:  # at the GLS shift the profiled value's gradient is the plain one's (envelope)
+        with torch.no_grad():
+            a0 = torch.cholesky_solve(Y.unsqueeze(-1), L).squeeze(-1)
+            w = torch.cholesky_solve(torch.ones_like(Y).unsqueeze(-1), L).squeeze(-1)
+            delta = MeanShift(float(a0.sum()), float(w.sum())).delta
+    r = Y - delta
+    alpha = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)
+    value = -0.5 * (r @ alpha) - torch.log(torch.diagonal(L)).sum() - 0.5 * X.shape[0] * _LOG_2PI
+    return value, L.detach(), alpha.detach(), j, delta
 
 
 class _ExactLML(torch.autograd.Function):
@@ -205,14 +234,15 @@ class ExactGP(RegressorBase):
         learned, fit, bound = NOT_LEARNED, None, None
         if start.learn and (o.steps_per_update > 0 or o.learn_mean):
             X, Y = to_tensor(x_all - origin), to_tensor(y_all - h.mean)
-            raw = RawHyperparameters(h, o.bounds())
+            raw = RawHyperparameters(h, o.bounds(extent_m(x_all)))
 
             def objective() -> torch.Tensor:
                 ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-                lml = profiled_lml(X, Y, ls, os, sd, o.jitter, o.max_jitter, o.kernel, o.learn_mean)[0]
+                kern = raw.kernel(o.kernel)
+                lml = profiled_lml(X, Y, ls, os, sd, o.jitter, o.max_jitter, kern, o.learn_mean)[0]
                 return lml + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
 
-            learned = maximise(objective, [raw.raw], o, X.shape[0])
+            learned = maximise(objective, raw.parameters(), o, X.shape[0])
             h = raw.value()
             fit, delta = self._factorise(x_all, y_all, origin, h, o.learn_mean)
             bound = fit.value
@@ -231,7 +261,8 @@ class ExactGP(RegressorBase):
         o = self.options
         with torch.no_grad():
             value, L, alpha, j, delta = profiled_lml(
-                to_tensor(x - origin), to_tensor(y - h.mean), ls, os, sd, o.jitter, o.max_jitter, o.kernel,
+                to_tensor(x - origin), to_tensor(y - h.mean), ls, os, sd, o.jitter, o.max_jitter,
+                kernel_for(o.kernel, h),
                 profile_mean,
             )  # fmt: skip
         return _Fit(L, alpha, float(value), j), delta
@@ -245,10 +276,11 @@ class ExactGP(RegressorBase):
             self._fit = self._factorise(self._x, self._y, self._origin, self._hyper)[0]
         ls, os, _ = tensors(self._hyper)
         X = to_tensor(self._x - self._origin)
+        kern = kernel_for(self.options.kernel, self._hyper)
         means, variances = [], []
         with torch.no_grad():
             for i in range(0, pts.shape[0], 2048):
-                K_sf = covariance(self.options.kernel, to_tensor(pts[i : i + 2048] - self._origin), X, ls, os)
+                K_sf = covariance(kern, to_tensor(pts[i : i + 2048] - self._origin), X, ls, os)
                 V = tri_solve(self._fit.L, K_sf.mT)
                 means.append(K_sf @ self._fit.alpha)
                 variances.append((prior_variance(os) - (V * V).sum(0)).clamp_min(0.0))

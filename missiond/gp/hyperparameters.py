@@ -10,7 +10,9 @@ from typing import Any
 import torch
 
 from missiond.gp._types import DTYPE
+from missiond.gp.attentive import AttentiveKernel, AttentiveParameters, Kernel
 from missiond.gp.constraints import LogSoftplusInterval
+from missiond.gp.options import ModelKernel
 
 
 def _positive(name: str, value: float) -> float:
@@ -46,7 +48,9 @@ class Hyperparameters:
     ``lengthscale_m`` = (l_x, l_y) metres, ``outputscale`` = s (units of y squared), ``noise_sd`` = σ
     (units of y) and ``mean`` = μ (units of y). With a detail component the covariance is the sum
     k + k_d of two kernels of the same family, k_d with ``detail_lengthscale_m`` and
-    ``detail_outputscale`` (both set or both None).
+    ``detail_outputscale`` (both set or both None). With ``attentive`` set (the Attentive Kernel's
+    design and network weights, :mod:`missiond.gp.attentive`) a model whose kernel option is
+    ``"attentive"`` uses it instead of ``lengthscale_m``.
 
     Example:
         >>> Hyperparameters(lengthscale_m=(25.0, 25.0), outputscale=1.0, noise_sd=0.1, mean=-8.0).noise_sd
@@ -59,6 +63,7 @@ class Hyperparameters:
     mean: float = 0.0
     detail_lengthscale_m: tuple[float, float] | None = None
     detail_outputscale: float | None = None
+    attentive: AttentiveParameters | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lengthscale_m", _positive_pair("lengthscale_m", self.lengthscale_m))
@@ -100,6 +105,8 @@ class Hyperparameters:
         if self.detail_lengthscale_m is not None:
             d["detail_lengthscale_m"] = list(self.detail_lengthscale_m)
             d["detail_outputscale"] = self.detail_outputscale
+        if self.attentive is not None:
+            d["attentive"] = self.attentive.to_dict()
         return d
 
     @classmethod
@@ -108,10 +115,12 @@ class Hyperparameters:
         ls = d["lengthscale_m"]
         dls = d.get("detail_lengthscale_m")
         dos = d.get("detail_outputscale")
+        ak = d.get("attentive")
         return cls(
             (float(ls[0]), float(ls[1])), float(d["outputscale"]), float(d["noise_sd"]), float(d["mean"]),
             None if dls is None else (float(dls[0]), float(dls[1])),
             None if dos is None else float(dos),
+            None if ak is None else AttentiveParameters.from_dict(ak),
         )  # fmt: skip
 
 
@@ -134,11 +143,20 @@ class RawHyperparameters:
 
     With a detail component, (raw_detail_l_x, raw_detail_l_y, raw_detail_outputscale) follow.
 
+    The Attentive Kernel's network weights, when ``h`` has them, are a second tensor ``network``
+    (:meth:`parameters` lists both for the optimiser).
+
     The prior mean is not learned here: the models profile it out (or fix it after the first batch).
     """
 
     def __init__(self, h: Hyperparameters, bounds: HyperparameterBounds) -> None:
         self.mean = h.mean
+        self.attentive = h.attentive
+        self.network = (
+            None
+            if h.attentive is None
+            else torch.tensor(h.attentive.weights, dtype=DTYPE, requires_grad=True)
+        )
         self._ls = LogSoftplusInterval(*bounds.lengthscale_m)
         self._os = LogSoftplusInterval(*bounds.outputscale)
         self._sd = LogSoftplusInterval(*bounds.noise_sd)
@@ -171,6 +189,18 @@ class RawHyperparameters:
         """Noise standard deviation, differentiable."""
         return self._sd.transform(self.raw[3])
 
+    def parameters(self) -> list[torch.Tensor]:
+        """The tensors the optimiser moves: ``raw``, and the attentive network's weights if any."""
+        return [self.raw] if self.network is None else [self.raw, self.network]
+
+    def kernel(self, name: ModelKernel) -> Kernel:
+        """The covariance function of option ``name``, differentiable in the network's weights."""
+        if name != "attentive":
+            return name
+        if self.attentive is None or self.network is None:
+            raise ValueError("kernel 'attentive' needs hyperparameters with attentive network weights")
+        return AttentiveKernel(self.attentive, self.network)
+
     def log_prior(self, centre_m: float, sd: float | None) -> torch.Tensor:
         """Log-normal prior density of the lengthscales around ``centre_m`` (0 without a prior).
 
@@ -189,6 +219,9 @@ class RawHyperparameters:
                 (float(ls[0]), float(ls[1])), float(self._os.transform(self.raw[2])), float(self.noise_sd()),
                 self.mean,
             )  # fmt: skip
+            if self.attentive is not None and self.network is not None:
+                weights = tuple(self.network.detach().tolist())
+                h = dataclasses.replace(h, attentive=dataclasses.replace(self.attentive, weights=weights))
             if not self.detail:
                 return h
             dls = self._ls.transform(self.raw[4:6])

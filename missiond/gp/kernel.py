@@ -22,11 +22,14 @@ of a few tens of metres under a broad slope, which the broad one smooths over.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from missiond.gp.options import KERNELS, KernelName
+
+if TYPE_CHECKING:
+    from missiond.gp.attentive import Kernel
 
 __all__ = [
     "KERNELS",
@@ -45,7 +48,7 @@ _SQRT5 = math.sqrt(5.0)
 
 
 def covariance(
-    kernel: KernelName,
+    kernel: Kernel,
     x1: torch.Tensor,
     x2: torch.Tensor,
     lengthscale: torch.Tensor,
@@ -55,6 +58,8 @@ def covariance(
 
     ``lengthscale`` is (2,) metres, ``outputscale`` the signal variance; or (C, 2) and (C,) for a sum
     of C kernels. Differentiable in all arguments; in the hyperparameters through a fused backward pass.
+    An :class:`~missiond.gp.attentive.AttentiveKernel` ignores ``lengthscale`` (its scales are its own)
+    and is differentiated by autograd.
 
     Example:
         >>> x = torch.zeros(1, 2, dtype=torch.float64)
@@ -62,6 +67,8 @@ def covariance(
         >>> float(covariance("matern52", x, x, one, torch.tensor(2.0, dtype=torch.float64)))
         2.0
     """
+    if not isinstance(kernel, str):
+        return kernel.matrix(x1, x2, outputscale)
     total: torch.Tensor | None = None
     for ls, os in components(lengthscale, outputscale):
         if x1.requires_grad or x2.requires_grad:  # gradients in the inputs: plain autograd

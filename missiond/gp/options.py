@@ -20,6 +20,9 @@ if TYPE_CHECKING:  # torch-free at import: loading a config must not load torch
 
 KernelName = Literal["rbf", "matern32", "matern52"]
 KERNELS: tuple[KernelName, ...] = get_args(KernelName)
+ModelKernel = Literal["rbf", "matern32", "matern52", "attentive"]
+"""The covariance option: a stationary family, or the non-stationary Attentive Kernel over one of them."""
+MODEL_KERNELS: tuple[ModelKernel, ...] = get_args(ModelKernel)
 Optimizer = Literal["adam", "lbfgs"]
 ModelName = Literal["streaming", "exact", "svgp"]
 
@@ -40,6 +43,10 @@ class LearningOptions(Options):
     relative to the outputscale. With ``detail_lengthscale_m`` the covariance is the sum of two kernels
     of the family, a broad one and a detail one (its share of the variance starts at ``detail_fraction``),
     both learned.
+    ``kernel = "attentive"`` is the non-stationary Attentive Kernel (:mod:`missiond.gp.attentive`):
+    ``attentive_count`` base kernels of the family ``attentive_base``, lengthscales log-uniform over
+    ``attentive_lengthscales_m``, mixed by the weights of a small network seeded by the regressor's seed
+    and learned with the other hyperparameters (``lengthscale_m`` is then unused).
 
     ``sensor_noise_sd`` splits the learned noise (the nugget) in two: the sensor's own noise, known from
     its datasheet, and the rest, which is the field's own variation below the kernel's scales (the
@@ -48,7 +55,7 @@ class LearningOptions(Options):
     the point, not about a smoothed surface. Unset, all the noise is the sensor's (the latent variance).
     """
 
-    kernel: KernelName = "matern32"
+    kernel: ModelKernel = "matern32"
     optimizer: Optimizer = "lbfgs"
     steps_per_update: int = option(50, 0, 10000, doc="cap on learning steps per update")
     max_learning_s: float | None = option(
@@ -70,6 +77,13 @@ class LearningOptions(Options):
     )
     noise_sd_bounds: tuple[float, float] = option(
         (1e-3, 10.0), 0.0, 1.0e3, open_low=True, doc="interval the noise standard deviation is learned in"
+    )
+    lengthscale_extent_factor: float | None = option(
+        None,
+        0.0,
+        1.0e3,
+        open_low=True,
+        doc="set: cap each lengthscale at this multiple of the samples' extent (bounding-box diagonal)",
     )
     initial_lengthscale_m: float = option(30.0, 0.0, 1.0e5, open_low=True, doc="lengthscale before learning")
     lengthscale_prior_sd: float | None = option(
@@ -98,6 +112,19 @@ class LearningOptions(Options):
         1.0e6,
         doc="set: the sensor's own noise sd (datasheet); learned noise beyond it is the field's, in the map",
     )
+    attentive_lengthscales_m: tuple[float, float] = option(
+        (5.0, 300.0), 0.0, 1.0e5, open_low=True, doc="attentive kernel: smallest and largest base lengthscale"
+    )
+    attentive_count: int = option(
+        8, 2, 32, doc="attentive kernel: base lengthscales, log-uniform over the range"
+    )
+    attentive_hidden: int = option(
+        16, 2, 128, doc="attentive kernel: units in each of the network's two layers"
+    )
+    attentive_input_scale_m: float = option(
+        500.0, 0.0, 1.0e6, open_low=True, doc="attentive kernel: metres the network's input is divided by"
+    )
+    attentive_base: KernelName = "matern32"
     jitter: float = option(1e-8, 0.0, 1.0, doc="base diagonal jitter, relative to the outputscale")
     max_jitter: float = option(
         1e-2, 0.0, 1.0, open_low=True, doc="largest jitter before a factorisation fails"
@@ -105,7 +132,15 @@ class LearningOptions(Options):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_choice("kernel", self.kernel, KERNELS)
+        _check_choice("kernel", self.kernel, MODEL_KERNELS)
+        _check_choice("attentive_base", self.attentive_base, KERNELS)
+        low_m, high_m = self.attentive_lengthscales_m
+        if low_m >= high_m:
+            raise InvalidOptionError("attentive_lengthscales_m", f"{[low_m, high_m]} must have low < high")
+        if self.kernel == "attentive" and self.detail_lengthscale_m is not None:
+            raise InvalidOptionError(
+                "detail_lengthscale_m", "the attentive kernel has its own scales: unset it"
+            )
         _check_choice("optimizer", self.optimizer, get_args(Optimizer))
         for name in ("lengthscale_bounds_m", "outputscale_bounds", "noise_sd_bounds"):
             low, high = getattr(self, name)
@@ -114,11 +149,17 @@ class LearningOptions(Options):
         if self.jitter >= self.max_jitter:
             raise InvalidOptionError("jitter", f"{self.jitter} must be below max_jitter ({self.max_jitter})")
 
-    def bounds(self) -> HyperparameterBounds:
-        """The learning bounds as one object."""
+    def bounds(self, extent_m: float | None = None) -> HyperparameterBounds:
+        """The learning bounds as one object; with ``lengthscale_extent_factor``, capped by ``extent_m``.
+
+        The cap keeps the upper lengthscale bound above twice the lower one, so the interval stays open.
+        """
         from missiond.gp.hyperparameters import HyperparameterBounds
 
-        return HyperparameterBounds(self.lengthscale_bounds_m, self.outputscale_bounds, self.noise_sd_bounds)
+        low, high = self.lengthscale_bounds_m
+        if self.lengthscale_extent_factor is not None and extent_m is not None:
+            high = min(high, max(self.lengthscale_extent_factor * extent_m, 2.0 * low))
+        return HyperparameterBounds((low, high), self.outputscale_bounds, self.noise_sd_bounds)
 
     def jitter_policy(self) -> Jitter:
         """Base and maximum jitter for the factorisations."""

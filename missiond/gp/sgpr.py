@@ -13,11 +13,13 @@ from missiond.gp import state as state_io
 from missiond.gp._base import (
     MeanShift,
     RegressorBase,
+    extent_m,
     inducing_target,
     numpy_kernel,
     prior_prediction,
 )
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
+from missiond.gp.attentive import kernel_for
 from missiond.gp.bound import BoundResult, online_bound, predict
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import pivoted_cholesky
@@ -82,20 +84,21 @@ class SGPR(RegressorBase):
             z_b, reason, early = X[torch.as_tensor(sel.indices)], sel.stop_reason, sel.stopped_early
         learned = NOT_LEARNED
         if start.learn and o.steps_per_update > 0:
-            raw = RawHyperparameters(h, o.bounds())
+            raw = RawHyperparameters(h, o.bounds(extent_m(x_all)))
 
             def objective() -> torch.Tensor:
-                ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
-                bound = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=o.kernel).value
+                ls, os, sd, kern = raw.lengthscale(), raw.outputscale(), raw.noise_sd(), raw.kernel(o.kernel)
+                bound = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=kern).value
                 return bound + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
 
-            learned = maximise(objective, [raw.raw], o, X.shape[0])
+            learned = maximise(objective, raw.parameters(), o, X.shape[0])
             h = raw.value()
         ls, os, sd = tensors(h)
+        kern_h = kernel_for(o.kernel, h)
         with_mean = o.learn_mean and start.learn
         with torch.no_grad():
             fit = online_bound(
-                X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=o.kernel, with_mean=with_mean
+                X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=kern_h, with_mean=with_mean
             )
         if not (torch.isfinite(fit.post.L_D).all() and torch.isfinite(fit.post.g).all()):
             raise FactorisationError("SGPR fit produced non-finite factors; model left unchanged")
@@ -105,7 +108,7 @@ class SGPR(RegressorBase):
             h = dataclasses.replace(h, mean=h.mean + shift.delta)
             Y = to_tensor(y_all - h.mean)  # refitted at the new mean exactly as a restored model does
             with torch.no_grad():
-                fit = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=o.kernel)
+                fit = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=kern_h)
         self._hyper, self._origin, self._x, self._y, self._fit = h, origin, x_all, y_all, fit
         return self._report(
             start, n_seen=x_all.shape[0], m_inducing=int(z_b.shape[0]), bound=float(fit.value),
@@ -121,7 +124,11 @@ class SGPR(RegressorBase):
         ls, os, _ = tensors(self._hyper)
         with torch.no_grad():
             mean, var = predict(
-                self._fit.post, to_tensor(pts - self._origin), ls, os, kernel=self.options.kernel
+                self._fit.post,
+                to_tensor(pts - self._origin),
+                ls,
+                os,
+                kernel=kernel_for(self.options.kernel, self._hyper),
             )
         return self._at_points(to_numpy(mean) + self._hyper.mean, to_numpy(var))
 
@@ -151,6 +158,6 @@ class SGPR(RegressorBase):
             with torch.no_grad():
                 gp._fit = online_bound(
                     X, Y, to_tensor(arrays["z"]), ls, os, sd, None, gp.options.jitter_policy(),
-                    kernel=gp.options.kernel,
+                    kernel=kernel_for(gp.options.kernel, gp._hyper),
                 )  # fmt: skip
         return gp

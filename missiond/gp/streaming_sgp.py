@@ -16,12 +16,14 @@ from missiond.gp._base import (
     BatchStart,
     MeanShift,
     RegressorBase,
+    extent_m,
     inducing_target,
     initial_hyperparameters,
     numpy_kernel,
     prior_prediction,
 )
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
+from missiond.gp.attentive import kernel_for
 from missiond.gp.bound import (
     BoundResult,
     OldSummary,
@@ -102,6 +104,8 @@ class StreamingSGP(RegressorBase):
         # the samples kept raw while warming up (see StreamingSGPOptions.warmup_samples)
         self._warm_x: FloatArray | None = None
         self._warm_y: FloatArray | None = None
+        # the bounding box (min row, max row) of every sample seen: the extent the lengthscale cap reads
+        self._box: FloatArray | None = None
 
     # -- public figures -------------------------------------------------------------------------
     @property
@@ -142,7 +146,7 @@ class StreamingSGP(RegressorBase):
             xs, ys = np.concatenate([self._warm_x, xs]), np.concatenate([self._warm_y, ys])
         starts = [] if self._hyper is None else [self._hyper]
         if start.learn or not starts:
-            fresh = initial_hyperparameters(ys, self.options)
+            fresh = initial_hyperparameters(ys, self.options, self.seed)
             if self._hyper is not None and not self.options.learn_mean:  # a fixed mean stays fixed
                 fresh = dataclasses.replace(fresh, mean=self._hyper.mean)
             starts.append(fresh)
@@ -159,7 +163,7 @@ class StreamingSGP(RegressorBase):
         fit, rep = best
         self._post, self._hyper, self._origin = fit._post, fit._hyper, fit._origin
         self._mean_dir, self._mean_r, self._mean_q = fit._mean_dir, fit._mean_r, fit._mean_q
-        self._n_seen, self._noise_var_sum = fit._n_seen, fit._noise_var_sum
+        self._n_seen, self._noise_var_sum, self._box = fit._n_seen, fit._noise_var_sum, fit._box
         self._n_updates += 1
         keep = self._n_seen < self.options.warmup_samples
         self._warm_x, self._warm_y = (xs, ys) if keep else (None, None)
@@ -187,22 +191,25 @@ class StreamingSGP(RegressorBase):
             with_M = start.learn or not sel.kept_prefix
             old = OldSummary.of(self._post, with_M=with_M, mean_direction=self._mean_dir)
         z_b = self._inducing_tensor(sel, X, origin)
+        box = np.stack([start.x.min(axis=0), start.x.max(axis=0)])
+        if self._box is not None:
+            box = np.stack([np.minimum(box[0], self._box[0]), np.maximum(box[1], self._box[1])])
         learned = NOT_LEARNED
         if start.learn and o.steps_per_update > 0:
-            raw = RawHyperparameters(h, o.bounds())
+            raw = RawHyperparameters(h, o.bounds(extent_m(box)))
 
             def objective() -> torch.Tensor:
-                ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+                ls, os, sd, kern = raw.lengthscale(), raw.outputscale(), raw.noise_sd(), raw.kernel(o.kernel)
                 prior = raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
                 if (
                     old is not None and sel.kept_prefix and o.fast_gradient
                 ):  # same value, hand-written gradient
-                    return prefix_bound_value(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), o.kernel) + prior
+                    return prefix_bound_value(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), kern) + prior
                 prefix = old is not None and sel.kept_prefix
-                bound = online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), prefix, o.kernel).value
+                bound = online_bound(X, Y, z_b, ls, os, sd, old, o.jitter_policy(), prefix, kern).value
                 return bound + prior
 
-            learned = maximise(objective, [raw.raw], o, X.shape[0])
+            learned = maximise(objective, raw.parameters(), o, X.shape[0])
             h = raw.value()
         res, path = self._posterior(X, Y, z_b, h, old, sel)
         post, value = res.post, float(res.value)
@@ -227,7 +234,7 @@ class StreamingSGP(RegressorBase):
         if mean_state is not None:
             self._mean_dir = mean_state[0].detach().contiguous()
             self._mean_r, self._mean_q = mean_state[1], mean_state[2]
-        self._hyper, self._origin = h, origin
+        self._hyper, self._origin, self._box = h, origin, box
         self._n_seen = n_seen
         self._noise_var_sum += start.x.shape[0] * h.noise_sd**2
         self._n_updates += 1
@@ -271,7 +278,7 @@ class StreamingSGP(RegressorBase):
     ) -> tuple[BoundResult, str]:
         ls, os, sd = tensors(h)
         o = self.options
-        jit, kern, mean = o.jitter_policy(), o.kernel, o.learn_mean
+        jit, kern, mean = o.jitter_policy(), kernel_for(o.kernel, h), o.learn_mean
         with torch.no_grad():
             if old is None:
                 return online_bound(X, Y, z_b, ls, os, sd, None, jit, kernel=kern, with_mean=mean), "first"
@@ -303,7 +310,8 @@ class StreamingSGP(RegressorBase):
         pts = check_points(xs, "xs", allow_empty=True)
         ls, os, _ = tensors(self._hyper)
         with torch.no_grad():
-            mean, var = predict(self._post, to_tensor(pts - self._origin), ls, os, kernel=self.options.kernel)
+            kern = kernel_for(self.options.kernel, self._hyper)
+            mean, var = predict(self._post, to_tensor(pts - self._origin), ls, os, kernel=kern)
         return self._at_points(to_numpy(mean) + self._hyper.mean, to_numpy(var))
 
     # -- state ----------------------------------------------------------------------------------
@@ -331,6 +339,8 @@ class StreamingSGP(RegressorBase):
             arrays["mean_dir"] = to_numpy(self._mean_dir)
         if self._warm_x is not None and self._warm_y is not None:
             arrays["warm_x"], arrays["warm_y"] = self._warm_x, self._warm_y
+        if self._box is not None:
+            arrays["box"] = self._box
         return state_io.pack(type(self).__name__, header, arrays)
 
     @classmethod
@@ -349,6 +359,8 @@ class StreamingSGP(RegressorBase):
             gp._mean_dir = to_tensor(arrays["mean_dir"])
         if "warm_x" in arrays:
             gp._warm_x, gp._warm_y = arrays["warm_x"], arrays["warm_y"]
+        if "box" in arrays:
+            gp._box = arrays["box"]
         if head["origin"] is not None:
             gp._origin = np.asarray(head["origin"], dtype=np.float64)
         if "z" in arrays:

@@ -13,11 +13,13 @@ import torch
 from missiond.gp import state as state_io
 from missiond.gp._base import (
     RegressorBase,
+    extent_m,
     inducing_target,
     numpy_kernel,
     prior_prediction,
 )
 from missiond.gp._types import DTYPE, FloatArray, to_numpy, to_tensor
+from missiond.gp.attentive import Kernel, kernel_for
 from missiond.gp.hyperparameters import Hyperparameters, RawHyperparameters, tensors
 from missiond.gp.inducing import InducingSelection, extend_inducing, pivoted_cholesky
 from missiond.gp.kernel import covariance, prior_variance
@@ -107,7 +109,7 @@ class SVGP(RegressorBase):
         LS[:p, :p] = self._LS
         rng = copy.deepcopy(self._rng)  # committed only on success
         Z, X, Y = to_tensor(z), to_tensor(x_all - origin), to_tensor(y_all - h.mean)
-        raw = RawHyperparameters(h, o.bounds())
+        raw = RawHyperparameters(h, o.bounds(extent_m(x_all)))
         vm = to_tensor(mean).clone().requires_grad_(True)
         vL = to_tensor(LS).clone().requires_grad_(True)
         n = X.shape[0]
@@ -117,17 +119,17 @@ class SVGP(RegressorBase):
         def objective() -> torch.Tensor:
             nonlocal last
             idx = torch.as_tensor(rng.choice(n, size=nb, replace=False), dtype=torch.long)
-            ls, os, sd = raw.lengthscale(), raw.outputscale(), raw.noise_sd()
+            ls, os, sd, kern = raw.lengthscale(), raw.outputscale(), raw.noise_sd(), raw.kernel(o.kernel)
             if not do_learn:
-                ls, os, sd = ls.detach(), os.detach(), sd.detach()
-            value = self._elbo(X[idx], Y[idx], n, Z, vm, vL, ls, os, sd)
+                ls, os, sd, kern = ls.detach(), os.detach(), sd.detach(), kernel_for(o.kernel, h)
+            value = self._elbo(X[idx], Y[idx], n, Z, vm, vL, ls, os, sd, kern)
             if do_learn:
                 value = value + raw.log_prior(o.initial_lengthscale_m, o.lengthscale_prior_sd)
             last = value.detach()
             return value
 
         # fixed hyperparameters get no gradient: pass only q(v), or the step reads a missing gradient
-        params = [raw.raw, vm, vL] if do_learn else [vm, vL]
+        params = [*raw.parameters(), vm, vL] if do_learn else [vm, vL]
         learned = maximise(objective, params, o, n, optimizer="adam")
         h_new = raw.value() if do_learn else h
         L_new = torch.tril(vL.detach())
@@ -154,13 +156,14 @@ class SVGP(RegressorBase):
         ls: torch.Tensor,
         os: torch.Tensor,
         sd: torch.Tensor,
+        kern: Kernel,
     ) -> torch.Tensor:
         o = self.options
-        K_uu = covariance(o.kernel, Z, Z, ls, os)
+        K_uu = covariance(kern, Z, Z, ls, os)
         scale = float(prior_variance(os).detach())
         L, _ = robust_cholesky(K_uu, scale, o.jitter, o.max_jitter, "K_uu (SVGP)")
         LS = torch.tril(vL)
-        A = tri_solve(L, covariance(o.kernel, Z, xb, ls, os))
+        A = tri_solve(L, covariance(kern, Z, xb, ls, os))
         mu = A.mT @ vm
         B = LS.mT @ A
         var = prior_variance(os) - (A * A).sum(0) + (B * B).sum(0)
@@ -177,14 +180,15 @@ class SVGP(RegressorBase):
         pts = check_points(xs, "xs", allow_empty=True)
         ls, os, _ = tensors(self._hyper)
         o = self.options
+        kern = kernel_for(o.kernel, self._hyper)
         with torch.no_grad():
             Z = to_tensor(self._z)
-            K_uu = covariance(o.kernel, Z, Z, ls, os)
+            K_uu = covariance(kern, Z, Z, ls, os)
             L, _ = robust_cholesky(K_uu, float(prior_variance(os)), o.jitter, o.max_jitter, "K_uu (SVGP)")
             LS, vm = to_tensor(self._LS), to_tensor(self._m)
             means, variances = [], []
             for i in range(0, pts.shape[0], 4096):
-                A = tri_solve(L, covariance(o.kernel, Z, to_tensor(pts[i : i + 4096] - self._origin), ls, os))
+                A = tri_solve(L, covariance(kern, Z, to_tensor(pts[i : i + 4096] - self._origin), ls, os))
                 B = LS.mT @ A
                 means.append(A.mT @ vm)
                 variances.append((prior_variance(os) - (A * A).sum(0) + (B * B).sum(0)).clamp_min(0.0))

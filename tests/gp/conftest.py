@@ -22,6 +22,7 @@ from missiond.gp import (
     StreamingSGPOptions,
     SVGPOptions,
 )
+from missiond.gp.attentive import AttentiveParameters, initial_parameters
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -90,3 +91,13 @@ def options_for(cls: type[Any], **fields: Any) -> Any:
         ExactGP: ExactGPOptions,
         SVGP: SVGPOptions,
     }[cls](**fields)
+
+
+def strong_attentive(seed: int) -> AttentiveParameters:
+    """A seeded attentive network (5 scales in 3-60 m) with heads scaled up: it really varies with place."""
+    net = initial_parameters((3.0, 60.0), 5, 8, 50.0, "matern32", seed=seed)
+    w = np.array(net.weights)
+    w[-2 * 5 * 9 :] *= 20.0  # the two heads: strong, place-dependent weights and membership
+    return AttentiveParameters(
+        net.base_lengthscales_m, net.hidden, net.input_scale_m, net.base_kernel, tuple(w)
+    )

@@ -8,26 +8,58 @@ from typing import Any
 import numpy as np
 import pytest
 
-from missiond.gp import SGPR, ExactGP, ExactGPOptions, Hyperparameters, SGPROptions, StreamingSGP
+from missiond.gp import (
+    SGPR,
+    ExactGP,
+    ExactGPOptions,
+    Hyperparameters,
+    SGPROptions,
+    StreamingSGP,
+    StreamingSGPOptions,
+)
+from missiond.gp.options import ModelKernel
 
-from .conftest import FloatArray, options_for, random_points
+from .conftest import FloatArray, options_for, random_points, strong_attentive
+
+VARIANTS = ["one-kernel", "with-detail", "attentive"]
 
 
-@pytest.mark.parametrize("detail", [False, True], ids=["one-kernel", "with-detail"])
+def _variant(name: str, hyper: Hyperparameters) -> tuple[Hyperparameters, ModelKernel]:
+    """The fixed hyperparameters and kernel option of one covariance variant.
+
+    The attentive kernel's network has strong heads (:func:`strong_attentive`): the equivalence must not
+    rest on a near-stationary kernel.
+    """
+    if name == "with-detail":
+        return dataclasses.replace(
+            hyper, detail_lengthscale_m=(2.0, 3.0), detail_outputscale=0.08
+        ), "matern32"
+    if name == "attentive":
+        return dataclasses.replace(hyper, attentive=strong_attentive(11)), "attentive"
+    return hyper, "matern32"
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("k", [2, 3, 7, 20])
 def test_streaming_in_k_batches_equals_batch_sgpr(
-    k: int, detail: bool, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
+    k: int, variant: str, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
 ) -> None:
     """With fixed hyperparameters and fixed Z, k streamed batches give batch SGPR's posterior (with a
-    detail kernel too: the sum of a broad and a detail covariance)."""
-    if detail:
-        hyper = dataclasses.replace(hyper, detail_lengthscale_m=(2.0, 3.0), detail_outputscale=0.08)
+    detail kernel too, the sum of a broad and a detail covariance, and with the attentive kernel)."""
+    hyper, kernel = _variant(variant, hyper)
     x, y = batch_data
     z = random_points(40, seed=3)
     xs = random_points(500, seed=4)
-    ref = SGPR(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    ref = SGPR(
+        SGPROptions(kernel=kernel), hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z
+    )
     ref.update(x, y)
-    gp = StreamingSGP(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    gp = StreamingSGP(
+        StreamingSGPOptions(kernel=kernel),
+        hyperparameters=hyper,
+        learn_hyperparameters=False,
+        inducing_points=z,
+    )
     total = 0.0
     for part in np.array_split(np.random.default_rng(k).permutation(400), k):
         rep = gp.update(x[part], y[part])
@@ -41,31 +73,43 @@ def test_streaming_in_k_batches_equals_batch_sgpr(
     assert np.isfinite(total)
 
 
+@pytest.mark.parametrize("variant", VARIANTS)
 def test_streaming_bounds_sum_to_batch_bound(
-    hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
+    variant: str, hyper: Hyperparameters, batch_data: tuple[FloatArray, FloatArray]
 ) -> None:
     """The online bounds of k batches sum to the collapsed bound of all the data (fixed hypers, fixed Z)."""
+    hyper, kernel = _variant(variant, hyper)
     x, y = batch_data
     z = random_points(40, seed=3)
-    ref = SGPR(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    ref = SGPR(
+        SGPROptions(kernel=kernel), hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z
+    )
     batch_bound = ref.update(x, y).bound
-    gp = StreamingSGP(hyperparameters=hyper, learn_hyperparameters=False, inducing_points=z)
+    gp = StreamingSGP(
+        StreamingSGPOptions(kernel=kernel),
+        hyperparameters=hyper,
+        learn_hyperparameters=False,
+        inducing_points=z,
+    )
     bounds = [gp.update(x[i : i + 50], y[i : i + 50]).bound for i in range(0, 400, 50)]
     assert all(b is not None for b in bounds)
     assert batch_bound is not None
     assert sum(b for b in bounds if b is not None) == pytest.approx(batch_bound, rel=1e-9)
 
 
-def test_sgpr_with_inducing_at_data_equals_exact_gp(hyper: Hyperparameters) -> None:
+@pytest.mark.parametrize("variant", ["one-kernel", "attentive"])
+def test_sgpr_with_inducing_at_data_equals_exact_gp(variant: str, hyper: Hyperparameters) -> None:
     """SGPR with Z = X reproduces ExactGP's mean and variance."""
+    hyper, kernel = _variant(variant, hyper)
     x = random_points(60, seed=5)
     y = -8.0 + np.sin(x[:, 0] / 9.0)
     xs = random_points(200, seed=6)
-    exact = ExactGP(hyperparameters=hyper, learn_hyperparameters=False)
+    exact = ExactGP(ExactGPOptions(kernel=kernel), hyperparameters=hyper, learn_hyperparameters=False)
     exact.update(x, y)
     sparse = SGPR(
-        SGPROptions(jitter=1e-12), hyperparameters=hyper, learn_hyperparameters=False, inducing_points=x
-    )
+        SGPROptions(jitter=1e-12, kernel=kernel), hyperparameters=hyper, learn_hyperparameters=False,
+        inducing_points=x,
+    )  # fmt: skip
     sparse.update(x, y)
     m_e, v_e = exact.predict(xs)
     m_s, v_s = sparse.predict(xs)

@@ -27,7 +27,6 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -42,7 +41,8 @@ from missiond.config import MissionConfig
 from missiond.field.types import ScalarField
 from missiond.gp.options import ModelName
 from missiond.mission.builders import build_regressor
-from missiond.mission.replan_policy import MIN_PLAN_M, ReplanCounts, ReplanPolicy
+from missiond.mission.replan_policy import MIN_PLAN_M, ReplanCounts, ReplanPolicy, replan_margin_m
+from missiond.mission.samples import Reading, SampleLedger, Validator
 from missiond.options import Options, option
 from missiond.planning import PlanningError, RandomPlanner, Route, Workspace
 from missiond.planning.flat_belief import FlatBelief
@@ -51,7 +51,7 @@ from missiond.planning.random_planner import RandomPlannerOptions
 from missiond.ports import free_udp_port
 from missiond.sitl import SitlServer, SitlSimulator
 from missiond.vehicle.adapter import PathFollower
-from missiond.vehicle.link import MavlinkLink, SensorReading
+from missiond.vehicle.link import MavlinkLink
 
 logger = logging.getLogger(__name__)
 
@@ -136,16 +136,19 @@ class Episode:
         self.duration_s = config.mission.duration_s
         self.speed_mps = config.guidance.cruise_speed_mps
         self.budget_m = min(config.mission.budget_m, self.speed_mps * self.duration_s)
-        self.readings: list[SensorReading] = []
+        self.readings: list[Reading] = []
         self.depth = config.mission.sensor_name == "depth"
+        mission = config.mission
+        value_range = config.sensor.value_range((mission.value_min, mission.value_max))
+        # the daemon's intake: a reading it would reject (range, workspace, stale fix, time) is not learned
+        self.ledger = SampleLedger(Validator(world.workspace.bounds_m, value_range, mission.fix_max_age_s))
         self.survey_s = max(config.mission.initial_survey_s, 2.0 * config.gp.update_period_s)
         self.replans = ReplanCounts()
         self.policy = ReplanPolicy(
             planner_options.replan_at_fraction,
             self.replans,
             horizon_m=planner_options.decision_radius_m,
-            # a short plan must be replaced before the follower counts its end as reached
-            margin_m=config.guidance.switch_radius_m + self.speed_mps,
+            margin_m=replan_margin_m(config.guidance),
             speed_mps=self.speed_mps,
         )
 
@@ -170,16 +173,24 @@ class Episode:
                 await _wait_open(link, entering)
                 await step.until(entering)
                 follower = await step.until(stack.enter_async_context(PathFollower(link, c.guidance, clock)))
-                listener = asyncio.ensure_future(self._listen(link.sensor_readings()))
+                listener = asyncio.ensure_future(self._listen(link))
                 await self._fly(step, link, follower)
                 listener.cancel()
             finally:
                 await step.until(stack.aclose(), limit_s=60.0)
         return self._record(time.perf_counter() - wall0, time.process_time() - cpu0)
 
-    async def _listen(self, readings: AsyncIterator[SensorReading]) -> None:
-        async for reading in readings:
-            self.readings.append(reading)
+    async def _listen(self, link: MavlinkLink) -> None:
+        """The mapped sensor's readings, with the age of their fix (as the daemon's intake pairs them)."""
+        name = self.config.mission.sensor_name
+        async for reading in link.sensor_readings():
+            if reading.name != name:
+                continue
+            fix = link.last_fix
+            age_s = max(0.0, reading.time_s - fix.time_s) if fix is not None else math.inf
+            self.readings.append(
+                Reading("mavlink", reading.value, reading.x_m, reading.y_m, reading.time_s, age_s)
+            )
 
     async def _fly(self, step: Lockstep, link: MavlinkLink, follower: PathFollower) -> None:
         await step.until(self._first_fix(link))
@@ -325,14 +336,17 @@ class Episode:
                 self._evaluate(now_s)
 
     def _drain(self) -> None:
-        name = self.config.mission.sensor_name
+        """The readings since the last batch through the daemon's ledger, as one batch for the map."""
         for reading in self.readings:
-            if reading.name != name or not math.isfinite(reading.value):
-                continue
-            value = -reading.value if self.depth else reading.value  # a sounder reports depth, positive down
-            self.mapper.add(reading.x_m, reading.y_m, value)
-            self.rec.samples += 1
+            self.ledger.offer(reading, depth=self.depth)  # a sounder reports depth, positive down
         self.readings.clear()
+        batch = self.ledger.take_batch()
+        if batch is None:
+            return
+        for sample in batch.samples:
+            self.mapper.add(sample.x_m, sample.y_m, sample.value)
+        self.ledger.learned(batch.batch_id)  # the map holds it now (learned at once or at a later batch)
+        self.rec.samples += len(batch.samples)
 
     def _after_tick(self, step: Lockstep, link: MavlinkLink) -> float:
         """Track and distance after a step; the mission time."""

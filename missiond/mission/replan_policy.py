@@ -14,7 +14,7 @@ them is only what the clock makes differ:
 
 Example::
 
-    policy = ReplanPolicy(0.7, ReplanCounts(), horizon_m=30.0, margin_m=3.5)
+    policy = ReplanPolicy(0.7, ReplanCounts(), horizon_m=30.0, margin_m=replan_margin_m(guidance))
     policy.start(survey)
     if policy.due(follower.progress, budget_left_m):
         route = planner.plan(policy.route[-1], belief, budget_left_m)
@@ -33,11 +33,21 @@ from numpy.typing import NDArray
 from missiond.planning import Route
 from missiond.planning.splice import splice
 from missiond.vehicle.adapter import FollowerProgress
+from missiond.vehicle.options import GuidanceOptions
 
 FloatArray = NDArray[np.float64]
 
 MIN_PLAN_M = 1.0
 """No plan is asked for with this much budget or less: nothing worth driving fits in it."""
+
+
+def replan_margin_m(guidance: GuidanceOptions) -> float:
+    """The follower's switch radius and a second at cruise speed: the shortest plan it can drive.
+
+    A plan is asked for with at least this much route left (a shorter one would count as reached before
+    it is driven), and a route's end is a deadline only with more budget than this past it.
+    """
+    return guidance.switch_radius_m + guidance.cruise_speed_mps
 
 
 def replan_due(

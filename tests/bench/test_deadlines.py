@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from missiond.config import load_config
-from missiond.mission.replan_policy import deadline_counts
+from missiond.mission.replan_policy import deadline_counts, replan_margin_m
 from missiond.vehicle.options import GuidanceOptions
 
 from .test_bench_quick import CONFIG
@@ -14,8 +14,7 @@ from .test_bench_quick import CONFIG
 
 def margin_m() -> float:
     """The episode's margin: the follower's switch radius and a second at cruise speed."""
-    guidance = load_config(CONFIG, []).guidance
-    return guidance.switch_radius_m + guidance.cruise_speed_mps
+    return replan_margin_m(load_config(CONFIG, []).guidance)
 
 
 def test_route_end_in_the_last_seconds_is_not_a_miss() -> None:

@@ -20,7 +20,6 @@ import dataclasses
 import io
 import logging
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable
@@ -35,6 +34,7 @@ from missiond.clock import Clock
 from missiond.config import MissionConfig
 from missiond.field.types import grid_points
 from missiond.gp import MapperOptions, Regressor, load_state
+from missiond.launcher import setup_for, spawn_process
 from missiond.mission.samples import Batch, SampleLedger
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
@@ -340,8 +340,9 @@ class Mapper:
             log_format=self.config.logging.format,
             warm_up=warm_up,
         )
-        context = multiprocessing.get_context("spawn")  # never fork a process that has zenoh open
-        process = context.Process(target=worker_main, args=(spec,), name="missiond-gp", daemon=True)
+        process = spawn_process(
+            worker_main, (spec,), setup_for("missiond-gp", spec.log_level, spec.log_format)
+        )
         self._started_wall = time.monotonic()
         self.ready.clear()
         await asyncio.to_thread(process.start)

@@ -12,8 +12,6 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import logging
-import multiprocessing
-import os
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -21,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missiond.config import MissionConfig
+from missiond.launcher import setup_for, spawn_pool
 from missiond.planning import PlanInfo, PlanningError, Route
 from missiond.planning.protocol import Belief
 
@@ -30,12 +29,7 @@ _state: dict[str, Any] = {}
 """The process's planner and newest restored model: (version, model)."""
 
 
-def _init(config: MissionConfig, parent_pid: int) -> None:
-    from missiond.sitl.command import die_with_parent
-
-    die_with_parent(parent_pid)  # a SIGKILL of the daemon leaves no planner behind
-    if os.getppid() != parent_pid:  # it died before we asked
-        os._exit(0)
+def _init(config: MissionConfig) -> None:
     import torch
 
     torch.set_num_threads(1)  # it shares the cores with the daemon, the GP worker and the SITL
@@ -82,9 +76,8 @@ class ProcessPlanner:
         self._sent_version: int | None = None  # the process has this posterior: no need to send it again
 
     def _start(self) -> concurrent.futures.ProcessPoolExecutor:
-        context = multiprocessing.get_context("spawn")  # never fork a process that has zenoh open
-        initargs = (self.config, os.getpid())
-        return concurrent.futures.ProcessPoolExecutor(1, context, initializer=_init, initargs=initargs)
+        logs = self.config.logging
+        return spawn_pool(_init, (self.config,), setup_for("missiond-plan", logs.level, logs.format))
 
     def warm_up(self) -> bool:
         """Start the process and build its planner now (imports, the raster), not at the first replan."""

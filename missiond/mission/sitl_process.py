@@ -9,10 +9,11 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import multiprocessing
 import os
-import signal
 import sys
-from collections.abc import Callable
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -21,12 +22,15 @@ from missiond.config import ConfigError, MissionConfig
 from missiond.config.loader import write_resolved
 from missiond.errors import MissiondError
 from missiond.field import build_field
+from missiond.launcher import setup_for, spawn_process, stop_process, wait_exit
 from missiond.mission.world import build_frame
 from missiond.sitl.command import READY_LINE, SitlClockError, serve
+from missiond.vehicle.options import LinkOptions
 
 logger = logging.getLogger(__name__)
 
 STOP_TIMEOUT_S = 5.0
+"""Wall seconds the SITL may take to exit after SIGTERM before it is killed."""
 READY_TIMEOUT_S = 300.0
 """Wall seconds a SITL may take to open its socket: generous, since a loaded machine is slow, and never
 waited in full when the child fails (its exit ends the wait)."""
@@ -85,13 +89,27 @@ def sitl_at_clock(config: MissionConfig) -> MissionConfig:
     return dataclasses.replace(config, sitl=sitl, link=link)
 
 
-class SitlProcess:
-    """`async with SitlProcess(config, port)`: a `missiond sitl` child sending MAVLink to `port`.
+def sitl_link(simulated: MissionConfig, port: int) -> LinkOptions:
+    """The link options for our own SITL on `port`: its system id and origin; arming it is always safe."""
+    sitl = simulated.sitl
+    return dataclasses.replace(
+        simulated.link,
+        url=f"udpin:127.0.0.1:{port}",
+        target_system=sitl.system_id,
+        origin_lat_deg=sitl.origin_lat_deg,
+        origin_lon_deg=sitl.origin_lon_deg,
+        origin_alt_m=sitl.origin_alt_m,
+        allow_arm=True,
+    )
 
-    The child gets the resolved config as JSON (0600, without the GCS signing key, which the SITL never
-    needs), so it simulates exactly the field and boat of this mission. Entering waits for the child's
-    readiness line; the child dies with this process. On exit: SIGINT, then SIGTERM, then SIGKILL, each
-    after `STOP_TIMEOUT_S`.
+
+class SitlProcess:
+    """`async with SitlProcess(config, port, start_xy_m)`: a SITL child sending MAVLink to `port`.
+
+    Started by `missiond.launcher` (spawn, logging, death with this process, named `missiond-sitl`). The
+    resolved config is written beside the state (0600, without the GCS signing key, which the SITL never
+    needs): the child simulates exactly the field and boat of this mission. Entering waits for the
+    child's readiness line, or its exit; leaving stops it (terminate -> join -> kill).
     """
 
     def __init__(self, config: MissionConfig, port: int, start_xy_m: tuple[float, float]) -> None:
@@ -99,73 +117,68 @@ class SitlProcess:
         gcs = dataclasses.replace(config.gcs, signing_key_hex="")
         self.config = dataclasses.replace(config, sitl=sitl, gcs=gcs)
         self.port = port
-        self.process: asyncio.subprocess.Process | None = None
+        self.process: BaseProcess | None = None
 
     async def __aenter__(self) -> Self:
         state_dir = Path(self.config.mission.state_dir)
-        resolved = write_resolved(self.config, state_dir / "sitl-config.json")
-        resolved.chmod(0o600)
+        write_resolved(self.config, state_dir / "sitl-config.json").chmod(0o600)
         url = f"udpout:127.0.0.1:{self.port}"
-        ready_read, ready_write = os.pipe()
+        ready_read, ready_write = multiprocessing.get_context("spawn").Pipe(duplex=False)
+        logs = self.config.logging
+        process = spawn_process(
+            _sitl_main, (self.config, url, ready_write), setup_for("missiond-sitl", logs.level, logs.format)
+        )
         try:
-            self.process = await asyncio.create_subprocess_exec(
-                sys.executable,
-                "-m",
-                "missiond",
-                "sitl",
-                str(resolved),
-                "--mavlink",
-                url,
-                "--parent-pid",
-                str(os.getpid()),
-                "--ready-fd",
-                str(ready_write),
-                stdin=asyncio.subprocess.DEVNULL,
-                pass_fds=(ready_write,),
-            )
+            process.start()  # from the loop's thread: the child dies with the thread that started it
+            self.process = process
         finally:
-            os.close(ready_write)
+            ready_write.close()
         try:
             await self._wait_ready(ready_read)
         except BaseException:
             await self.__aexit__(None, None, None)
             raise
         finally:
-            os.close(ready_read)
-        logger.info("SITL process %d ready, sending MAVLink to %s", self.process.pid, url)
+            ready_read.close()
+        logger.info("SITL process %d ready, sending MAVLink to %s", process.pid, url)
         return self
 
-    async def _wait_ready(self, ready_read: int) -> None:
-        assert self.process is not None
-        line = asyncio.ensure_future(asyncio.to_thread(os.read, ready_read, len(READY_LINE)))
-        exited = asyncio.ensure_future(self.process.wait())
+    async def _wait_ready(self, ready_read: Connection) -> None:
+        process = self.process
+        assert process is not None
+        line = asyncio.ensure_future(asyncio.to_thread(os.read, ready_read.fileno(), len(READY_LINE)))
+        exited = asyncio.ensure_future(wait_exit(process))
         done, _ = await asyncio.wait({line, exited}, timeout=READY_TIMEOUT_S, return_when="FIRST_COMPLETED")
         exited.cancel()
         if line in done and line.result() == READY_LINE:
             return
         line.cancel()  # the read thread ends when the child's end of the pipe closes
         with contextlib.suppress(TimeoutError):  # a child that closed the pipe is exiting: get its code
-            await asyncio.wait_for(self.process.wait(), STOP_TIMEOUT_S if line in done else 0.0)
-        code = self.process.returncode
+            await asyncio.wait_for(wait_exit(process), STOP_TIMEOUT_S if line in done else 0.0)
+        code = process.exitcode
         why = f"exited with code {code}" if code is not None else f"not ready within {READY_TIMEOUT_S:g} s"
-        raise SitlStartError(f"SITL process {self.process.pid} {why}")
+        raise SitlStartError(f"SITL process {process.pid} {why}")
+
+    async def exited(self) -> int | None:
+        """Wait until the child exits (without polling); its exit code."""
+        assert self.process is not None, "the SITL is not started"
+        return await wait_exit(self.process)
+
+    def kill(self) -> None:
+        """The forced exit: no waiting."""
+        if self.process is not None and self.process.is_alive():
+            self.process.kill()
 
     async def __aexit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         process, self.process = self.process, None
-        if process is None or process.returncode is not None:
-            return
-        steps: list[tuple[str, Callable[[], None]]] = [
-            ("SIGINT", lambda: process.send_signal(signal.SIGINT)),
-            ("SIGTERM", process.terminate),
-            ("SIGKILL", process.kill),
-        ]
-        for name, send in steps:
-            with contextlib.suppress(ProcessLookupError):
-                send()
-            try:
-                await asyncio.wait_for(process.wait(), STOP_TIMEOUT_S)
-                return
-            except TimeoutError:
-                logger.warning("SITL process %d ignored %s for %.0f s", process.pid, name, STOP_TIMEOUT_S)
+        if process is not None:
+            await asyncio.to_thread(stop_process, process, STOP_TIMEOUT_S)
+
+
+def _sitl_main(config: MissionConfig, url: str, ready: Connection) -> None:
+    """The child: serve until SIGTERM/SIGINT or the parent's death; the readiness line on `ready`."""
+    ready_fd = os.dup(ready.fileno())  # `serve` writes and closes it; the connection closes its own
+    ready.close()
+    sys.exit(asyncio.run(serve_config(config, url, parent_pid=os.getppid(), ready_fd=ready_fd)))

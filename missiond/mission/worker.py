@@ -138,10 +138,7 @@ class WorkerSpec:
 
 
 def worker_main(spec: WorkerSpec) -> None:
-    """Entry point of the worker process."""
-    from missiond.logs import configure_logging
-
-    configure_logging(spec.log_level, "json" if spec.log_format == "json" else "text")
+    """Entry point of the worker process (started by `missiond.launcher`, which configures its logging)."""
     _yield_to_the_daemon()
     import torch
     import zenoh

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ctypes
-import ctypes.util
 import logging
 import os
 import signal
@@ -23,6 +21,7 @@ import signal
 from missiond.clock import ClockSpec, make_clock
 from missiond.errors import MissiondError
 from missiond.field.types import ScalarField
+from missiond.launcher import die_with_parent
 from missiond.sitl.options import SitlOptions, VesselOptions
 from missiond.sitl.server import SitlServer
 from missiond.sitl.simulator import SitlSimulator
@@ -31,7 +30,6 @@ logger = logging.getLogger(__name__)
 
 READY_LINE = b"missiond-sitl ready\n"
 PARENT_POLL_S = 0.5
-_PR_SET_PDEATHSIG = 1
 
 
 class SitlClockError(MissiondError, ValueError):
@@ -75,19 +73,6 @@ async def serve(
                 watch.cancel()
     logger.info("SITL stopped at sim time %.1f s", sim.time_s)
     return 0
-
-
-def die_with_parent(parent_pid: int) -> bool:
-    """Ask the kernel for SIGTERM when the parent dies (Linux); False where that is not available."""
-    del parent_pid  # the kernel tracks the actual parent; the pid is checked by the caller and the poll
-    libc_name = ctypes.util.find_library("c")
-    if libc_name is None:
-        return False
-    try:
-        libc = ctypes.CDLL(libc_name, use_errno=True)
-        return int(libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)) == 0
-    except (OSError, AttributeError):  # not Linux: the parent poll alone does the job
-        return False
 
 
 async def _watch_parent(parent_pid: int, stop: asyncio.Event) -> None:

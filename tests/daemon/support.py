@@ -35,6 +35,11 @@ def command_line(pid: int) -> str:
     return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
 
 
+def process_name(pid: int) -> str:
+    """The kernel's name of a process (the launcher names its children: `missiond-sitl`, `missiond-gp`)."""
+    return Path(f"/proc/{pid}/comm").read_text().strip()
+
+
 def balanced(status: dict[str, Any]) -> bool:
     """The accounting identity the daemon promises at every moment."""
     rejected = sum((status.get("samples_rejected") or {}).values())

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.daemon.support import KEYS, balanced, children, command_line, daemon
+from tests.daemon.support import KEYS, balanced, children, daemon, process_name
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -82,7 +82,7 @@ async def test_sensor_key_readings_are_checked_and_a_dead_sitl_fails_the_mission
         assert restarted["worker_pid"] != stalled["worker_pid"]
         assert "stalled" in run.log_tail(20000)
 
-        [sitl] = [pid for pid in children(run.process.pid) if " sitl " in command_line(pid)]
+        [sitl] = [pid for pid in children(run.process.pid) if process_name(pid) == "missiond-sitl"]
         os.kill(sitl, signal.SIGKILL)
         code = await run.wait(timeout_s=30)
     assert code != 0, run.log_tail()

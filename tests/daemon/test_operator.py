@@ -68,7 +68,8 @@ async def test_operator_manual_overrides_until_an_explicit_resume(tmp_path: Path
             mission__duration_s=3000.0,
             gcs__url=f"udpout:127.0.0.1:{port}",
         ) as (run, _bus):
-            await run.wait_status(lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=90)
+            # Following: GUIDED was confirmed (the phase alone is reported while the worker starts).
+            await run.wait_status(lambda s: s["follower"] == "following", timeout_s=90)
             assert RoverMode.GUIDED in await asyncio.to_thread(gcs.autopilot_modes, 2.0)
 
             gcs.set_mode(RoverMode.MANUAL)

@@ -120,7 +120,7 @@ async def test_mission_sitl_process_keeps_the_signing_key_out_of_its_files(tmp_p
     )
     async with SitlProcess(config, free_udp_port(), (0.0, 0.0)) as sitl:
         assert sitl.process is not None
-        assert sitl.process.returncode is None
+        assert sitl.process.exitcode is None
         written = tmp_path / "state" / "sitl-config.json"
         assert written.stat().st_mode & 0o777 == 0o600
         assert key not in written.read_text()

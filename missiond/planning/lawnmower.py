@@ -257,8 +257,7 @@ class Lawnmower:
         The midlines are flown from the gap beside the last line inwards, each against the direction of
         the line before it, so every partial lane starts half a spacing from where the boat is.
         """
-        left_m = budget_m - polyline_length_m(pattern)
-        if left_m <= 0.0:
+        if polyline_length_m(pattern) >= budget_m:
             return pattern
         along, across = _in_frame(frame, pattern[-1])
         ends_high = across >= 0.5 * (frame.y0 + frame.y1)

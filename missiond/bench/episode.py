@@ -41,13 +41,13 @@ from missiond.config import MissionConfig
 from missiond.field.types import ScalarField
 from missiond.gp.options import ModelName
 from missiond.mission.builders import build_regressor
+from missiond.mission.initial_survey import SurveyPlan, initial_route
 from missiond.mission.replan_policy import MIN_PLAN_M, ReplanCounts, ReplanPolicy, replan_margin_m
 from missiond.mission.samples import Reading, SampleLedger, Validator
 from missiond.options import Options, option
-from missiond.planning import PlanningError, RandomPlanner, Route, Workspace
+from missiond.planning import PlanningError, Route, Workspace
 from missiond.planning.flat_belief import FlatBelief
 from missiond.planning.protocol import Belief, Planner
-from missiond.planning.random_planner import RandomPlannerOptions
 from missiond.ports import free_udp_port
 from missiond.sitl import SitlServer, SitlSimulator
 from missiond.vehicle.adapter import PathFollower
@@ -142,7 +142,6 @@ class Episode:
         value_range = config.sensor.value_range((mission.value_min, mission.value_max))
         # the daemon's intake: a reading it would reject (range, workspace, stale fix, time) is not learned
         self.ledger = SampleLedger(Validator(world.workspace.bounds_m, value_range, mission.fix_max_age_s))
-        self.survey_s = max(config.mission.initial_survey_s, 2.0 * config.gp.update_period_s)
         self.replans = ReplanCounts()
         self.policy = ReplanPolicy(
             planner_options.replan_at_fraction,
@@ -213,13 +212,10 @@ class Episode:
         await anext(aiter(link.positions()))
 
     def _survey(self, start: FloatArray) -> Route:
-        """Algorithm 1, line 1: a random collision-free trajectory, the same for every method of a trial."""
-        length_m = self.survey_s * self.speed_mps
-        options = RandomPlannerOptions(horizon_m=length_m, seed=self.spec.seed)
-        route = RandomPlanner(self.world.workspace, options).plan(start, FlatBelief(), length_m)
-        if route.is_empty:
-            raise PlanningError(f"no initial survey from {start.tolist()}: {route.info.reason}")
-        return route
+        """Algorithm 1, line 1: the daemon's random survey, seeded by the trial (the same for each method)."""
+        c = self.config
+        plan = SurveyPlan(c.mission.initial_survey_s, c.gp.update_period_s, self.speed_mps, self.spec.seed)
+        return initial_route(plan, self.world.workspace, self.planner, start, None, self.budget_m)
 
     def _mission_s(self, step: Lockstep) -> float:
         return step.clock.now_s() - self.rec.t0_s

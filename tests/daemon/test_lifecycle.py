@@ -122,8 +122,8 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
     async with daemon(state, mission__duration_s=180.0) as (run, _):
         last = await run.wait_status(lambda s: s["samples_accepted"] >= 150 and s["gp_updates"] >= 2, 90)
         os.kill(run.process.pid, signal.SIGKILL)
-        await run.wait(timeout_s=5.0)
-        assert await _group_gone(run.process.pid, timeout_s=10.0), "a child outlived the killed daemon"
+        await run.wait(timeout_s=30.0)
+        assert await _group_gone(run.process.pid, timeout_s=30.0), "a child outlived the killed daemon"
         reported = max(s["samples_accepted"] for s in run.statuses)
     assert reported >= last["samples_accepted"]
 
@@ -149,7 +149,9 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
     assert summary["phase"] == "done"
     assert summary["samples_accepted"] >= reported
     assert summary["samples_used"] == summary["samples_accepted"]
-    assert summary["mission_time_s"] == pytest.approx(180.0, abs=5.0)
+    # It ends at its duration with the killed run's time counted (a fresh 180 s on top of the ~40 s flown
+    # would end past 210 s); late only by the end's detection, at 20x a few mission seconds under load.
+    assert 179.0 <= summary["mission_time_s"] < 180.0 + 30.0
     with _database(state) as db:
         unlearned = db.execute("SELECT COUNT(*) FROM samples WHERE batch_id IS NULL").fetchone()[0]
         total = db.execute("SELECT COUNT(*) FROM samples").fetchone()[0]

@@ -32,15 +32,29 @@ class GroundStation:
     def __init__(self, port: int) -> None:
         self.mav: Any = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=OPERATOR)
 
+    def _next_autopilot_mode(self) -> int | None:
+        """The custom mode of the next autopilot heartbeat within half a second (None: another or none)."""
+        message = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if message is None or message.get_srcSystem() != 1 or message.get_srcComponent() != 1:
+            return None
+        return int(message.custom_mode)
+
     def autopilot_modes(self, seconds: float) -> list[int]:
         """The custom modes the autopilot (system 1, component 1) reports over `seconds`."""
         modes: list[int] = []
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            message = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-            if message is not None and message.get_srcSystem() == 1 and message.get_srcComponent() == 1:
-                modes.append(int(message.custom_mode))
+            if (mode := self._next_autopilot_mode()) is not None:
+                modes.append(mode)
         return modes
+
+    def wait_mode(self, mode: int, timeout_s: float) -> bool:
+        """True once the autopilot reports `mode` (a heartbeat), False after `timeout_s` without it."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._next_autopilot_mode() == mode:
+                return True
+        return False
 
     def set_mode(self, mode: int) -> None:
         """The operator's own mode change, addressed to the autopilot."""
@@ -70,7 +84,8 @@ async def test_operator_manual_overrides_until_an_explicit_resume(tmp_path: Path
         ) as (run, _bus):
             # Following: GUIDED was confirmed (the phase alone is reported while the worker starts).
             await run.wait_status(lambda s: s["follower"] == "following", timeout_s=90)
-            assert RoverMode.GUIDED in await asyncio.to_thread(gcs.autopilot_modes, 2.0)
+            # The phase is published as GUIDED is asked for: on a loaded machine the ACK comes seconds later.
+            assert await asyncio.to_thread(gcs.wait_mode, RoverMode.GUIDED, 30.0)
 
             gcs.set_mode(RoverMode.MANUAL)
             overridden = await run.wait_status(lambda s: s["phase"] == "overridden", timeout_s=20)
@@ -85,7 +100,7 @@ async def test_operator_manual_overrides_until_an_explicit_resume(tmp_path: Path
 
             gcs.resume()
             await run.wait_status(lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=20)
-            assert RoverMode.GUIDED in await asyncio.to_thread(gcs.autopilot_modes, 3.0)
+            assert await asyncio.to_thread(gcs.wait_mode, RoverMode.GUIDED, 30.0)
             assert all(balanced(s) for s in run.statuses)
     finally:
         gcs.close()

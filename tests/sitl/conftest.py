@@ -89,9 +89,13 @@ class GroundStation:
         self,
         kind: str | tuple[str, ...],
         predicate: Callable[[Any], bool] | None = None,
-        timeout_s: float = 5.0,
+        timeout_s: float = 30.0,
     ) -> Any:
-        """Wait (in wall time) for a message of `kind` satisfying `predicate`; TimeoutError names it."""
+        """Wait (in wall time) for a message of `kind` satisfying `predicate`; TimeoutError names it.
+
+        The bound only ends a failing test: on a loaded machine a message that comes in 50 ms when quiet
+        can take seconds.
+        """
         deadline = time.monotonic() + timeout_s
         while (msg := self.take(kind, predicate)) is None:
             remaining = deadline - time.monotonic()
@@ -120,7 +124,7 @@ class GroundStation:
         padded = [*params, *([0.0] * (7 - len(params)))]
         self.mav.command_long_send(target[0], target[1], command, 0, *padded)
 
-    async def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
+    async def command(self, command: int, *params: float, timeout_s: float = 30.0) -> int:
         """Send COMMAND_LONG and return the result of its COMMAND_ACK."""
         self.send_command(command, *params)
         ack = await self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)

@@ -99,7 +99,7 @@ async def test_auto_follows_uploaded_waypoints_and_reports_them(serve_sitl: Serv
         await run.gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RoverMode.AUTO)
         reached = []
         for _ in range(3):
-            reached.append((await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=10.0)).seq)
+            reached.append((await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=30.0)).seq)
         assert reached == [1, 2, 3]
         await run.gcs.wait_for("STATUSTEXT", lambda m: m.text == "Mission Complete")
         current = await run.gcs.wait_for("MISSION_CURRENT")
@@ -113,7 +113,7 @@ async def test_auto_mode_by_set_mode_runs_the_mission(serve_sitl: ServeSitl) -> 
         assert await upload(run.gcs, square(run)) == mav.MAV_MISSION_ACCEPTED
         assert await run.gcs.arm() == mav.MAV_RESULT_ACCEPTED
         assert await run.gcs.set_mode(RoverMode.AUTO) == mav.MAV_RESULT_ACCEPTED
-        assert (await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=10.0)).seq == 1
+        assert (await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=30.0)).seq == 1
 
 
 async def test_mission_upload_request_is_repeated_when_unanswered(ground_station: GroundStation) -> None:

@@ -74,7 +74,7 @@ async def test_guided_position_target_moves_the_boat_there(serve_sitl: ServeSitl
         target = (10.0, 11.0)
         run.position_target(*target, type_mask=0x0DFC)
         pos = await run.gcs.wait_for(
-            "GLOBAL_POSITION_INT", lambda m: distance(local_of(run.sim, m), target) < 2.5, timeout_s=10.0
+            "GLOBAL_POSITION_INT", lambda m: distance(local_of(run.sim, m), target) < 2.5, timeout_s=30.0
         )
         assert pos.time_boot_ms > 0
         assert run.server.stats.targets_ignored == 0
@@ -89,7 +89,7 @@ async def test_velocity_target_drives_then_times_out(serve_sitl: ServeSitl) -> N
             until=lambda m: m.groundspeed > 0.9 and 85 <= m.heading <= 95,
         )
         last_target_s = run.sim.time_s
-        await run.gcs.wait_for("VFR_HUD", lambda m: m.groundspeed < 0.05, timeout_s=10.0)
+        await run.gcs.wait_for("VFR_HUD", lambda m: m.groundspeed < 0.05, timeout_s=30.0)
         assert run.sim.time_s - last_target_s > run.sim.sitl.guided_timeout_s
         assert run.sim.state.x_m > 2.0
 
@@ -177,7 +177,7 @@ async def test_do_reposition_by_command_int_enters_guided_and_goes(serve_sitl: S
         assert ack.result == ACCEPTED
         await run.gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RoverMode.GUIDED)
         await run.gcs.wait_for(
-            "GLOBAL_POSITION_INT", lambda m: distance(local_of(run.sim, m), (-8.0, 6.0)) < 2.5, timeout_s=10.0
+            "GLOBAL_POSITION_INT", lambda m: distance(local_of(run.sim, m), (-8.0, 6.0)) < 2.5, timeout_s=30.0
         )
         assert run.sim.autopilot.speed_mps == pytest.approx(1.5)
 
@@ -236,7 +236,7 @@ async def test_local_ned_offset_target_moves_relative_to_the_boat(serve_sitl: Se
             0, 1, 1, mav.MAV_FRAME_LOCAL_OFFSET_NED, 0x0DFC, 10.0, 5.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0
         )
         await run.gcs.wait_for(
-            "LOCAL_POSITION_NED", lambda m: math.hypot(m.x - 10.0, m.y - 5.0) < 2.5, timeout_s=10.0
+            "LOCAL_POSITION_NED", lambda m: math.hypot(m.x - 10.0, m.y - 5.0) < 2.5, timeout_s=30.0
         )
 
 

@@ -13,9 +13,6 @@ from missiond.config import ConfigError
 from missiond.errors import MissiondError
 from missiond.options import InvalidOptionError
 
-PENDING = frozenset({"missiond.mission.runner.MissionFailedError"})
-"""Left to the runner's rewrite into the `Daemon` (issue 20), which owns that file now: remove it then."""
-
 
 def _package_modules() -> list[str]:
     """Every module of the package, but the `__main__` entry points (importing one runs it)."""
@@ -42,7 +39,7 @@ def test_every_exception_class_derives_from_missiond_error() -> None:
     assert len(classes) >= 10, "the walk found the package's exceptions"
     names = {f"{cls.__module__}.{cls.__qualname__}": cls for cls in classes}
     outside = {name for name, cls in names.items() if not issubclass(cls, MissiondError)}
-    assert outside - PENDING == set()
+    assert outside == set()
 
 
 @pytest.mark.parametrize("error", [ConfigError("planner.kind", "x"), InvalidOptionError("epsilon", "x")])

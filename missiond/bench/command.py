@@ -114,7 +114,13 @@ def run(args: argparse.Namespace) -> int:
     outcome = Outcome()
     if not args.report_only:
         specs = build_grid(
-            trials, planners, mappers, quick=args.quick, epsilons=epsilons, budget_fraction=fraction
+            trials,
+            planners,
+            mappers,
+            quick=args.quick,
+            epsilons=epsilons,
+            budget_fraction=fraction,
+            config_kernel=config.gp.kernel,
         )
         outcome = run_grid(job, specs, args.jobs, show_progress=not args.no_progress)
     wall_s = outcome.wall_s if outcome.done else None

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from missiond.gp.options import ModelKernel
 from missiond.options import Options, option
 
 
@@ -13,7 +14,9 @@ class RunSpec:
     """One cell of the grid and one trial: which planner and map, epsilon (ours only) and the seed.
 
     `budget_fraction` is the share of the config's budget and mission time the run gets; it is part of
-    the run's id, so a resumed bench never takes a run of another fraction for one of its own.
+    the run's id, so a resumed bench never takes a run of another fraction for one of its own. `kernel`
+    pins the GP's kernel for this row (None: the config's), as the paper's stationary row does when the
+    config's kernel is not stationary.
     """
 
     planner: str
@@ -21,19 +24,22 @@ class RunSpec:
     epsilon: float | None
     seed: int
     budget_fraction: float = 1.0
+    kernel: ModelKernel | None = None
 
     @property
     def method(self) -> str:
         """The row of the tables this run belongs to."""
         eps = f" eps={self.epsilon:g}" if self.epsilon is not None else ""
-        return f"{self.planner}{eps} {self.mapper}"
+        pinned = f" [{self.kernel}]" if self.kernel is not None else ""
+        return f"{self.planner}{eps} {self.mapper}{pinned}"
 
     @property
     def run_id(self) -> str:
         """A file-name-safe id, unique in a grid."""
         eps = f"-e{self.epsilon:g}" if self.epsilon is not None else ""
+        pinned = f"-k{self.kernel}" if self.kernel is not None else ""
         cut = f"-b{self.budget_fraction:g}" if self.budget_fraction != 1.0 else ""
-        return f"{self.planner}{eps}-{self.mapper}-s{self.seed}{cut}"
+        return f"{self.planner}{eps}{pinned}-{self.mapper}-s{self.seed}{cut}"
 
 
 @dataclass(frozen=True)
@@ -58,6 +64,11 @@ class ExactReduction(Options):
             f"(a relearning after k batches may take k x the steps, at most {self.max_steps}), then fixed"
         )
 
+
+PAPER_KERNEL: ModelKernel = "matern32"
+"""The stationary kernel of the paper's method as this bench measured it (the `gp.kernel` default it had)."""
+
+STATIONARY_KERNELS = frozenset({"rbf", "matern32", "matern52"})
 
 PLANNERS = ("rrtstar", "rigtree", "random", "lawnmower")
 MAPPERS = ("streaming", "exact", "svgp")
@@ -126,17 +137,24 @@ def build_grid(
     first_seed: int = 0,
     epsilons: Sequence[float] | None = None,
     budget_fraction: float = 1.0,
+    config_kernel: str = PAPER_KERNEL,
 ) -> list[RunSpec]:
     """Every run of the grid, trial-major (all methods of trial 0 first), so a cut-short grid is balanced.
 
-    `epsilons` replaces ours' rows (the preset's epsilons when None) by one row per value.
+    `epsilons` replaces ours' rows (the preset's epsilons when None) by one row per value. When the
+    config's kernel (`config_kernel`) is not stationary, the paper's method (ours at epsilon 0.1 with
+    StreamingSGP on the stationary `PAPER_KERNEL`) stays a row beside them.
     """
-    methods = with_epsilons(QUICK_METHODS if quick else METHODS, epsilons)
+    methods: list[tuple[str, str, float | None, ModelKernel | None]] = [
+        (*m, None) for m in with_epsilons(QUICK_METHODS if quick else METHODS, epsilons)
+    ]
+    if config_kernel not in STATIONARY_KERNELS:
+        methods.insert(0, ("rrtstar", "streaming", 0.1, PAPER_KERNEL))
     chosen = [m for m in methods if m[0] in planners and m[1] in mappers]
     return [
-        RunSpec(planner, mapper, eps, seed, budget_fraction)
+        RunSpec(planner, mapper, eps, seed, budget_fraction, kernel)
         for seed in range(first_seed, first_seed + trials)
-        for planner, mapper, eps in chosen
+        for planner, mapper, eps, kernel in chosen
     ]
 
 

@@ -100,10 +100,12 @@ def annotate(record: Record, field_sd: float) -> Record:
 def label(method: str) -> str:
     """The paper's row name of a method."""
     words = method.split()
+    pinned = words.pop()[1:-1] if words[-1].startswith("[") else None
     mapper = MAP_NAMES.get(words[-1], words[-1])
     if words[0] == "rrtstar":
         eps = words[1].split("=")[1]
-        return f"Our method (ε = {eps})" + ("" if mapper == "SSGP" else f" ({mapper})")
+        kernel = f", stationary {pinned}: the paper's" if pinned else ""
+        return f"Our method (ε = {eps}{kernel})" + ("" if mapper == "SSGP" else f" ({mapper})")
     name = {"rigtree": "RIG-tree Re.h", "random": "Random planner", "lawnmower": "Lawnmower"}[words[0]]
     return f"{name} ({mapper})"
 

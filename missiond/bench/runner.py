@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import dataclasses
 import json
 import logging
 import multiprocessing
@@ -89,7 +90,10 @@ def run_one(job: BenchJob, spec: RunSpec) -> dict[str, Any]:
     logging.getLogger("missiond").setLevel(logging.WARNING)
     out_dir = Path(job.out_dir)
     world = world_of(job)
-    episode = Episode(job.config(), spec, world, job.episode, job.reduction)
+    config = job.config()
+    if spec.kernel is not None:  # a row pinned to a kernel (the paper's stationary one)
+        config = dataclasses.replace(config, gp=dataclasses.replace(config.gp, kernel=spec.kernel))
+    episode = Episode(config, spec, world, job.episode, job.reduction)
     record = asyncio.run(episode.run())
     record["budget_fraction"] = spec.budget_fraction  # the config's overrides cut the mission short
     maps = {"final": episode.final_map(), "truth": world.evaluator.truth_grid()}

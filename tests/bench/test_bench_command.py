@@ -13,8 +13,8 @@ import pytest
 
 from missiond import cli
 from missiond.bench.command import cut_short
-from missiond.bench.grid import EPSILONS, RunSpec, build_grid, parse_epsilons
-from missiond.bench.report import against_lawnmower, annotate, anytime_rmse, summary
+from missiond.bench.grid import EPSILONS, PAPER_KERNEL, RunSpec, build_grid, parse_epsilons
+from missiond.bench.report import against_lawnmower, annotate, anytime_rmse, label, summary
 from missiond.bench.runner import BenchJob
 
 REPO = Path(__file__).resolve().parents[2]
@@ -159,3 +159,23 @@ def test_bench_refuses_bad_flags_in_one_line(
     assert len(err) == 1, err
     assert err[0].startswith(f"missiond bench: {flag}")
     assert not out.exists()
+
+
+def test_paper_row_stays_when_the_config_kernel_is_not_stationary() -> None:
+    """With the attentive kernel in the config, ours at epsilon 0.1 on the stationary kernel is a row of
+    its own (own id, own label); with a stationary config kernel there is no duplicate row."""
+    assert all(s.kernel is None for s in build_grid(1, config_kernel="matern32"))
+    specs = build_grid(1, planners=("rrtstar", "lawnmower"), config_kernel="attentive")
+    paper = [s for s in specs if s.kernel is not None]
+    assert [(s.planner, s.mapper, s.epsilon, s.kernel) for s in paper] == [
+        ("rrtstar", "streaming", 0.1, PAPER_KERNEL)
+    ]
+    assert paper[0].run_id == "rrtstar-e0.1-kmatern32-streaming-s0"
+    assert paper[0].method == "rrtstar eps=0.1 streaming [matern32]"
+    assert label(paper[0].method) == "Our method (ε = 0.1, stationary matern32: the paper's)"
+    assert len({s.method for s in specs}) == len(specs)
+    lawn = [_record("lawnmower streaming", 0, [0.9, 0.5])]
+    rows = against_lawnmower(
+        {"lawnmower streaming": lawn, paper[0].method: [_record(paper[0].method, 0, [0.6, 0.4])]}
+    )
+    assert any(x.startswith("| Our method (ε = 0.1, stationary matern32") for x in rows)

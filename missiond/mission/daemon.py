@@ -6,7 +6,8 @@
   leaving it closes them in reverse order, after `shutdown()`.
 - `main_loop()` is one `asyncio.TaskGroup` of the components' loops; it waits for the mission's end as
   events (`EndWatch`), never by polling.
-- `shutdown()` is numbered, bounded steps: no new plan, HOLD, no new samples and the last update.
+- `shutdown()` is numbered, bounded steps: no new plan, HOLD, no new samples and the last update, the
+  status, then the loops cancelled (it runs inside the TaskGroup: the mapper learns while it waits).
 - The signal handlers only set `should_exit` (a second signal sets `force_exit`: HOLD and exit now).
   They stay installed until the final save is written (a SIGTERM during it must not kill it), and the
   handlers found at the start are restored on the way out.
@@ -116,12 +117,19 @@ class Daemon:
     async def serve(self) -> None:
         """Start up, run until the mission ends, shut down; the components close in reverse order."""
         async with AsyncExitStack() as stack:
-            parts = self.parts = await self.wiring.startup(stack)
-            notify("READY=1", "STATUS=starting")
-            await self.main_loop(parts)
+            await self.main_loop(await self.startup(stack))
+
+    async def startup(self, stack: AsyncExitStack) -> MissionParts:
+        """The components, entered into `stack` in order; then READY=1 for systemd."""
+        parts = self.parts = await self.wiring.startup(stack)
+        notify("READY=1", "STATUS=starting")
+        return parts
 
     async def main_loop(self, parts: MissionParts) -> None:
-        """The components' loops in one TaskGroup, until the mission ends; then `shutdown()`."""
+        """The components' loops in one TaskGroup until the mission ends, then `shutdown()` inside it.
+
+        Inside: the mapper's loops learn the last batch while the shutdown waits for it.
+        """
         async with asyncio.TaskGroup() as group:
             tasks = {
                 name: group.create_task(loop, name=name) for name, loop in self.wiring.loops(parts).items()
@@ -141,8 +149,6 @@ class Daemon:
             outcome = await self.watch.wait(parts.follower, parts.link, sitl_exit)
             logger.info("mission ends (%s) at %.0f s", outcome, self.wiring.time.end())
             await self.shutdown(parts, tasks, outcome)
-            for task in tasks.values():
-                task.cancel()
         parts.report.event("done", f"{self.status.samples_used} samples")
 
     async def shutdown(
@@ -169,6 +175,11 @@ class Daemon:
         await parts.mapper.final_update(bound_s)
         # 4. The checkpoint was written with the last reply; the status says what is left.
         parts.reporter.publish_status()
+        # 5. The loops are cancelled; leaving the stack then closes the components in reverse order.
+        running = [name for name, task in tasks.items() if not task.done()]
+        logger.info("shutdown: cancelling %s", ", ".join(running) or "nothing")
+        for name in running:
+            tasks[name].cancel()
 
     async def save(self) -> None:
         """Map, model state and status in the state dir, whatever the outcome; the mission's final record."""

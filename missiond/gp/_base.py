@@ -52,7 +52,17 @@ def with_network(h: Hyperparameters, options: LearningOptions, seed: int) -> Hyp
         o.attentive_lengthscales_m, o.attentive_count, o.attentive_hidden, o.attentive_input_scale_m,
         o.attentive_base, seed,
     )  # fmt: skip
+    if o.attentive_ard:  # the base lengthscales are metres at the initial lengthscale
+        net = dataclasses.replace(net, stretch_m=_clip(o.initial_lengthscale_m, o.lengthscale_bounds_m))
     return dataclasses.replace(h, attentive=net)
+
+
+def value_range(y: FloatArray, previous: tuple[float, float] | None = None) -> tuple[float, float]:
+    """(min, max) of ``y`` and of a ``previous`` range."""
+    low, high = float(np.min(y)), float(np.max(y))
+    if previous is None:
+        return low, high
+    return min(low, previous[0]), max(high, previous[1])
 
 
 def extent_m(x: FloatArray) -> float:
@@ -119,8 +129,10 @@ def learned_values(model: Any) -> dict[str, Any]:
     values = {**dataclasses.asdict(hyper), "micro_scale_sd": getattr(model, "micro_scale_sd", None)}
     values.pop("attentive")
     if hyper.attentive is not None:
-        values.pop("lengthscale_m")  # unused by the attentive kernel
-        values["effective_lengthscale_m"] = lengthscale_summary(hyper.attentive, _places(model))
+        if hyper.attentive.stretch_m is None:
+            values.pop("lengthscale_m")  # unused by the attentive kernel
+        places = _places(model)
+        values["effective_lengthscale_m"] = lengthscale_summary(hyper.attentive, places, hyper.lengthscale_m)
     return values
 
 
@@ -163,8 +175,24 @@ class MeanShift:
     @property
     def gain(self) -> float:
         """F(delta) - F(0) in nats."""
-        d = self.delta
+        return self.gain_at(self.delta)
+
+    def gain_at(self, d: float) -> float:
+        """F(d) - F(0) in nats for any shift d."""
         return d * self.linear - 0.5 * d * d * self.quadratic
+
+    def within(self, mean: float, bounds: tuple[float, float] | None) -> float:
+        """The best shift that keeps ``mean`` + shift inside ``bounds`` (F is concave in it); any without.
+
+        A long lengthscale with a large outputscale leaves the constant mean nearly undetermined (the
+        kernel's own long-wave part plays the same role), and its GLS estimate can then leave the depths
+        seen by metres: 12.8 m RMSE on the shore bench window after 1,000 samples of a straight track,
+        where the field's sd is 3.4 m. A map falls back to its mean far from the track, so a mean beyond
+        every depth seen is an extrapolated intercept, not a fallback.
+        """
+        if bounds is None:
+            return self.delta
+        return min(max(mean + self.delta, bounds[0]), bounds[1]) - mean
 
 
 @dataclass(frozen=True)

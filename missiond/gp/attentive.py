@@ -54,6 +54,7 @@ class AttentiveParameters:
     input_scale_m: float
     base_kernel: KernelName
     weights: tuple[float, ...]
+    stretch_m: float | None = None  # set: distances in learned per-axis lengthscales of this many metres
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "base_lengthscales_m", tuple(float(v) for v in self.base_lengthscales_m))
@@ -75,7 +76,7 @@ class AttentiveParameters:
         """The inverse of :meth:`to_dict`."""
         return cls(
             tuple(d["base_lengthscales_m"]), int(d["hidden"]), float(d["input_scale_m"]), d["base_kernel"],
-            tuple(d["weights"]),
+            tuple(d["weights"]), d.get("stretch_m"),
         )  # fmt: skip
 
 
@@ -134,15 +135,27 @@ class AttentiveKernel:
         z = u @ wz.mT + bz
         return w, z / z.norm(dim=-1, keepdim=True).clamp_min(1e-12)
 
-    def matrix(self, x1: torch.Tensor, x2: torch.Tensor, outputscale: torch.Tensor) -> torch.Tensor:
-        """k(x1, x2) (n, m); differentiable in the network weights and the outputscale."""
+    def matrix(
+        self,
+        x1: torch.Tensor,
+        x2: torch.Tensor,
+        outputscale: torch.Tensor,
+        lengthscale: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """k(x1, x2) (n, m); differentiable in the network weights, the outputscale and ``lengthscale``.
+
+        With ``stretch_m`` the distance is measured in the per-axis ``lengthscale`` (2,), times
+        ``stretch_m``: the base lengthscales are then metres where ``lengthscale`` equals ``stretch_m``
+        and stretch with it, axis by axis (a stationary anisotropy under the place-dependent mixture).
+        Without, ``lengthscale`` is ignored.
+        """
         from missiond.gp.kernel import kernel_values, scaled_sq_distance
 
         w1, z1 = self.features(x1)
         w2, z2 = self.features(x2)
         a1 = w1 / w1.norm(dim=-1, keepdim=True)
         a2 = w2 / w2.norm(dim=-1, keepdim=True)
-        sq_m2 = scaled_sq_distance(x1, x2, torch.ones(2, dtype=DTYPE))  # the base kernels are fixed
+        sq_m2 = scaled_sq_distance(x1, x2, self._metric(lengthscale))
         one = torch.ones((), dtype=DTYPE)
         mix = torch.zeros_like(sq_m2)
         for i, ls in enumerate(self.params.base_lengthscales_m):
@@ -151,10 +164,21 @@ class AttentiveKernel:
             )
         return outputscale * (z1 @ z2.mT) * mix
 
-    def effective_lengthscale_m(self, x: torch.Tensor) -> torch.Tensor:
-        """The weighted base lengthscale sum_i w_i(x) l_i at each row of ``x`` (metres)."""
+    def _metric(self, lengthscale: torch.Tensor | None) -> torch.Tensor:
+        """The per-axis divisor of the coordinates: 1 (metres), or lengthscale / stretch_m."""
+        if self.params.stretch_m is None or lengthscale is None:
+            return torch.ones(2, dtype=DTYPE)  # the base kernels are fixed
+        return lengthscale / self.params.stretch_m
+
+    def effective_lengthscale_m(
+        self, x: torch.Tensor, lengthscale: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The weighted base lengthscale sum_i w_i(x) l_i at each row of ``x`` (metres).
+
+        Stretched (``stretch_m``): the geometric mean over the two axes.
+        """
         w, _ = self.features(x)
-        return w @ self.lengthscales
+        return w @ self.lengthscales * self._metric(lengthscale).prod().sqrt()
 
 
 Kernel = KernelName | AttentiveKernel
@@ -170,10 +194,12 @@ def kernel_for(name: ModelKernel, h: Hyperparameters) -> Kernel:
     return AttentiveKernel.of(h.attentive)
 
 
-def lengthscale_summary(params: AttentiveParameters, x: torch.Tensor) -> list[float]:
+def lengthscale_summary(
+    params: AttentiveParameters, x: torch.Tensor, lengthscale_m: tuple[float, float]
+) -> list[float]:
     """[min, median, max] of the effective lengthscale over the rows of ``x`` (metres; empty: none)."""
     with torch.no_grad():
-        ls = AttentiveKernel.of(params).effective_lengthscale_m(x)
+        ls = AttentiveKernel.of(params).effective_lengthscale_m(x, torch.tensor(lengthscale_m, dtype=DTYPE))
     if ls.numel() == 0:
         return []
     return [float(ls.min()), float(ls.median()), float(ls.max())]

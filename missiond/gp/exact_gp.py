@@ -86,7 +86,9 @@ def profiled_lml(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
     """:func:`log_marginal_likelihood` and the mean shift δ it took (0 without ``profile_mean``)."""
     if isinstance(kernel, AttentiveKernel):
-        return _attentive_lml(X, Y, kernel, outputscale, noise_sd, jitter, max_jitter, profile_mean)
+        return _attentive_lml(
+            X, Y, kernel, lengthscale, outputscale, noise_sd, jitter, max_jitter, profile_mean
+        )
     box: dict[str, Any] = {}
     value: torch.Tensor = _ExactLML.apply(  # type: ignore[no-untyped-call]
         lengthscale, outputscale, noise_sd, X, Y, jitter, max_jitter, kernel, profile_mean, box
@@ -98,6 +100,7 @@ def _attentive_lml(
     X: torch.Tensor,
     Y: torch.Tensor,
     kernel: AttentiveKernel,
+    lengthscale: torch.Tensor,
     outputscale: torch.Tensor,
     noise_sd: torch.Tensor,
     jitter: float,
@@ -105,7 +108,7 @@ def _attentive_lml(
     profile_mean: bool,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, float]:
     """The same value, alpha and shift for the attentive kernel, differentiated by autograd."""
-    Ky = kernel.matrix(X, X, outputscale)
+    Ky = kernel.matrix(X, X, outputscale, lengthscale)
     Ky = Ky + (noise_sd * noise_sd) * torch.eye(X.shape[0], dtype=X.dtype)
     L, j = robust_cholesky(Ky, float(outputscale.detach()), jitter, max_jitter, "K + noise (exact GP)")
     delta = 0.0

@@ -68,7 +68,7 @@ def covariance(
         2.0
     """
     if not isinstance(kernel, str):
-        return kernel.matrix(x1, x2, outputscale)
+        return kernel.matrix(x1, x2, outputscale, lengthscale)
     total: torch.Tensor | None = None
     for ls, os in components(lengthscale, outputscale):
         if x1.requires_grad or x2.requires_grad:  # gradients in the inputs: plain autograd

@@ -46,7 +46,8 @@ class LearningOptions(Options):
     ``kernel = "attentive"`` is the non-stationary Attentive Kernel (:mod:`missiond.gp.attentive`):
     ``attentive_count`` base kernels of the family ``attentive_base``, lengthscales log-uniform over
     ``attentive_lengthscales_m``, mixed by the weights of a small network seeded by the regressor's seed
-    and learned with the other hyperparameters (``lengthscale_m`` is then unused).
+    and learned with the other hyperparameters (``lengthscale_m`` is then unused; with ``attentive_ard``
+    the base lengthscales stretch with it, axis by axis, from ``initial_lengthscale_m``).
 
     ``sensor_noise_sd`` splits the learned noise (the nugget) in two: the sensor's own noise, known from
     its datasheet, and the rest, which is the field's own variation below the kernel's scales (the
@@ -69,6 +70,9 @@ class LearningOptions(Options):
         0.05, 0.0, 10.0, open_low=True, doc="Adam's step size (L-BFGS: line search)"
     )
     learn_mean: bool = option(True, doc="learn the constant prior mean (else: the first batch's mean)")
+    mean_within_data: bool = option(
+        True, doc="keep the learned constant mean within the range of the values seen (StreamingSGP, SGPR)"
+    )
     lengthscale_bounds_m: tuple[float, float] = option(
         (1.0, 500.0), 0.0, 1.0e6, open_low=True, doc="interval the lengthscales are learned in"
     )
@@ -125,6 +129,9 @@ class LearningOptions(Options):
         500.0, 0.0, 1.0e6, open_low=True, doc="attentive kernel: metres the network's input is divided by"
     )
     attentive_base: KernelName = "matern32"
+    attentive_ard: bool = option(
+        False, doc="attentive kernel: its base lengthscales stretch with a learned lengthscale per axis"
+    )
     jitter: float = option(1e-8, 0.0, 1.0, doc="base diagonal jitter, relative to the outputscale")
     max_jitter: float = option(
         1e-2, 0.0, 1.0, open_low=True, doc="largest jitter before a factorisation fails"

@@ -17,6 +17,7 @@ from missiond.gp._base import (
     inducing_target,
     numpy_kernel,
     prior_prediction,
+    value_range,
 )
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.attentive import kernel_for
@@ -105,7 +106,8 @@ class SGPR(RegressorBase):
         if fit.g_mean is not None:  # the GLS mean over all data: see StreamingSGP
             s2, g1 = h.noise_sd**2, fit.g_mean
             shift = MeanShift(float(Y.sum()) / s2 - float(fit.post.g @ g1), Y.shape[0] / s2 - float(g1 @ g1))
-            h = dataclasses.replace(h, mean=h.mean + shift.delta)
+            bounds = value_range(y_all) if o.mean_within_data else None
+            h = dataclasses.replace(h, mean=h.mean + shift.within(h.mean, bounds))
             Y = to_tensor(y_all - h.mean)  # refitted at the new mean exactly as a restored model does
             with torch.no_grad():
                 fit = online_bound(X, Y, z_b, ls, os, sd, None, o.jitter_policy(), kernel=kern_h)

@@ -21,6 +21,7 @@ from missiond.gp._base import (
     initial_hyperparameters,
     numpy_kernel,
     prior_prediction,
+    value_range,
 )
 from missiond.gp._types import FloatArray, to_numpy, to_tensor
 from missiond.gp.attentive import kernel_for
@@ -70,7 +71,9 @@ class StreamingSGP(RegressorBase):
     over every sample seen), which keeps the old summary exact under a shift δ of the mean: the bound is
     then quadratic in δ and each learning update takes its maximiser, the GLS estimate over all the
     data (:class:`~missiond.gp._base.MeanShift`). With fixed kernel hyperparameters and fixed Z this is
-    batch SGPR's mean exactly. ``predict`` returns the latent mean and variance (without noise).
+    batch SGPR's mean exactly; with ``mean_within_data`` both keep it within the values seen
+    (:meth:`~missiond.gp._base.MeanShift.within`). ``predict`` returns the latent mean and variance
+    (without noise).
 
     Example:
         >>> rng = np.random.default_rng(0)
@@ -106,6 +109,7 @@ class StreamingSGP(RegressorBase):
         self._warm_y: FloatArray | None = None
         # the bounding box (min row, max row) of every sample seen: the extent the lengthscale cap reads
         self._box: FloatArray | None = None
+        self._y_range: tuple[float, float] | None = None  # (min, max) of every value seen
 
     # -- public figures -------------------------------------------------------------------------
     @property
@@ -164,6 +168,7 @@ class StreamingSGP(RegressorBase):
         self._post, self._hyper, self._origin = fit._post, fit._hyper, fit._origin
         self._mean_dir, self._mean_r, self._mean_q = fit._mean_dir, fit._mean_r, fit._mean_q
         self._n_seen, self._noise_var_sum, self._box = fit._n_seen, fit._noise_var_sum, fit._box
+        self._y_range = fit._y_range
         self._n_updates += 1
         keep = self._n_seen < self.options.warmup_samples
         self._warm_x, self._warm_y = (xs, ys) if keep else (None, None)
@@ -216,14 +221,15 @@ class StreamingSGP(RegressorBase):
         if not (torch.isfinite(torch.diagonal(post.L_D)).all() and torch.isfinite(post.g).all()):
             raise FactorisationError("posterior update produced non-finite factors; model left unchanged")
         mean_state = None
+        y_range = value_range(start.y, self._y_range)
         if res.g_mean is not None:
             s2 = h.noise_sd**2
             r, q = self._mean_r + float(Y.sum()) / s2, self._mean_q + Y.shape[0] / s2
             g1 = res.g_mean
             shift = MeanShift(r - float(post.g @ g1), q - float(g1 @ g1))
-            delta = shift.delta if start.learn else 0.0
+            delta = shift.within(h.mean, y_range if o.mean_within_data else None) if start.learn else 0.0
             post = dataclasses.replace(post, g=post.g - delta * g1)
-            value += shift.gain if start.learn else 0.0
+            value += shift.gain_at(delta)
             h = dataclasses.replace(h, mean=h.mean + delta)
             mean_state = (tri_solve_t(post.L_K, post.L_D @ g1), r - delta * q, q)
         # commit: nothing above touched self
@@ -234,7 +240,7 @@ class StreamingSGP(RegressorBase):
         if mean_state is not None:
             self._mean_dir = mean_state[0].detach().contiguous()
             self._mean_r, self._mean_q = mean_state[1], mean_state[2]
-        self._hyper, self._origin, self._box = h, origin, box
+        self._hyper, self._origin, self._box, self._y_range = h, origin, box, y_range
         self._n_seen = n_seen
         self._noise_var_sum += start.x.shape[0] * h.noise_sd**2
         self._n_updates += 1
@@ -325,6 +331,7 @@ class StreamingSGP(RegressorBase):
             "mean_r": self._mean_r,
             "mean_q": self._mean_q,
             "noise_var_sum": self._noise_var_sum,
+            "y_range": None if self._y_range is None else list(self._y_range),
         }
         arrays: dict[str, npt.NDArray[Any]] = {}
         if self._fixed_z is not None:
@@ -355,6 +362,8 @@ class StreamingSGP(RegressorBase):
             gp._noise_var_sum = float(head["noise_var_sum"])
         elif gp._hyper is not None:  # a state from before the estimate: the newest batch's for all
             gp._noise_var_sum = gp._n_seen * gp._hyper.noise_sd**2
+        if head.get("y_range") is not None:
+            gp._y_range = (float(head["y_range"][0]), float(head["y_range"][1]))
         if "mean_dir" in arrays:
             gp._mean_dir = to_tensor(arrays["mean_dir"])
         if "warm_x" in arrays:

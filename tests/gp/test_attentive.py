@@ -32,8 +32,8 @@ def _data(n: int, seed: int) -> tuple[FloatArray, FloatArray]:
     return x, _two_regimes(x) + 0.05 * np.random.default_rng(seed + 100).standard_normal(n)
 
 
-def _streamed(seed: int = 0, batches: int = 4) -> StreamingSGP:
-    gp = StreamingSGP(StreamingSGPOptions(**AK, steps_per_update=15), seed=seed)
+def _streamed(seed: int = 0, batches: int = 4, ard: bool = False) -> StreamingSGP:
+    gp = StreamingSGP(StreamingSGPOptions(**AK, steps_per_update=15, attentive_ard=ard), seed=seed)
     x, y = _data(60 * batches, seed=1)
     for i in range(batches):
         gp.update(x[60 * i : 60 * (i + 1)], y[60 * i : 60 * (i + 1)])
@@ -108,9 +108,10 @@ def test_learning_moves_the_network_and_raises_the_bound() -> None:
     assert np.abs(np.subtract(h0.attentive.weights, h1.attentive.weights)).max() > 1e-3
 
 
-def test_state_round_trip_predicts_the_same_and_continues_the_same() -> None:
+@pytest.mark.parametrize("ard", [False, True], ids=["metres", "stretched"])
+def test_state_round_trip_predicts_the_same_and_continues_the_same(ard: bool) -> None:
     """A restored model predicts as the original to 1e-12, and the next learning update agrees too."""
-    gp = _streamed()
+    gp = _streamed(ard=ard)
     copy = StreamingSGP.from_state_bytes(gp.state_bytes())
     xs = random_points(300, seed=9)
     for a, b in zip(gp.predict(xs), copy.predict(xs), strict=True):
@@ -131,6 +132,19 @@ def test_status_summarises_the_lengthscale_map() -> None:
     low, mid, high = values["effective_lengthscale_m"]
     assert 5.0 <= low <= mid <= high <= 300.0
     assert all(isinstance(v, float | type(None)) for k, v in values.items() if k != "effective_lengthscale_m")
+
+
+def test_stretched_kernel_learns_its_axes_and_keeps_them_in_the_status() -> None:
+    """With attentive_ard the per-axis lengthscale is learned (it moves from the start) and shown."""
+    gp = _streamed(batches=2, ard=True)
+    h = gp.hyperparameters
+    assert h is not None
+    assert h.attentive is not None
+    assert h.attentive.stretch_m == StreamingSGPOptions().initial_lengthscale_m
+    assert h.lengthscale_m != (h.attentive.stretch_m, h.attentive.stretch_m)
+    values = learned_values(gp)
+    assert values["lengthscale_m"] == h.lengthscale_m
+    assert len(values["effective_lengthscale_m"]) == 3
 
 
 def test_hyperparameters_with_a_network_round_trip_through_a_dict() -> None:

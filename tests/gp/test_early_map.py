@@ -1,14 +1,16 @@
-"""Early in a mission, far from a short straight track, the map falls back to its mean (the extent cap)."""
+"""Early in a mission: far from a short straight track the map falls back to its mean (the extent cap), and
+the mean stays within the values seen."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from missiond.field.synthetic import SyntheticField, SyntheticFieldOptions
-from missiond.gp import StreamingSGP, StreamingSGPOptions
+from missiond.gp import SGPR, Hyperparameters, StreamingSGP, StreamingSGPOptions
 from missiond.gp._base import extent_m
 
-from .conftest import FloatArray
+from .conftest import FloatArray, options_for
 
 HEADING = np.radians(20.0)
 
@@ -61,3 +63,25 @@ def test_extent_cap_keeps_the_bounds_open_for_a_point_like_batch() -> None:
     bounds = StreamingSGPOptions(lengthscale_extent_factor=1.0).bounds(0.0)
     low, high = bounds.lengthscale_m
     assert high == 2.0 * low
+
+
+def _long_wave_mean(cls: type, within: bool) -> float:
+    """The learned mean of a model whose kernel is a long wave (5 km, variance 10^4) on a 50 m ramp."""
+    x = np.stack([np.linspace(0.0, 50.0, 100), np.zeros(100)], axis=1)
+    y = -8.0 + 0.1 * x[:, 0] + 0.3 * np.sin(x[:, 0] / 3.0)
+    h = Hyperparameters((5000.0, 5000.0), 1.0e4, 0.05, float(np.mean(y)))
+    options = options_for(cls, steps_per_update=0, learn_mean=True, mean_within_data=within)
+    gp = cls(options, hyperparameters=h, inducing_points=x[::4])
+    gp.update(x, y, learn=True)
+    assert gp.hyperparameters is not None
+    return float(gp.hyperparameters.mean)
+
+
+@pytest.mark.parametrize("cls", [StreamingSGP, SGPR])
+def test_learned_mean_stays_within_the_values_seen(cls: type) -> None:
+    """Under a long-wave kernel the GLS mean leaves the depths seen; mean_within_data keeps it inside."""
+    free = _long_wave_mean(cls, within=False)
+    kept = _long_wave_mean(cls, within=True)
+    low, high = -8.0 - 0.3, -3.0 + 0.3
+    assert not low <= free <= high
+    assert low <= kept <= high

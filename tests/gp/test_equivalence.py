@@ -21,7 +21,7 @@ from missiond.gp.options import ModelKernel
 
 from .conftest import FloatArray, options_for, random_points, strong_attentive
 
-VARIANTS = ["one-kernel", "with-detail", "attentive"]
+VARIANTS = ["one-kernel", "with-detail", "attentive", "attentive-ard"]
 
 
 def _variant(name: str, hyper: Hyperparameters) -> tuple[Hyperparameters, ModelKernel]:
@@ -36,6 +36,9 @@ def _variant(name: str, hyper: Hyperparameters) -> tuple[Hyperparameters, ModelK
         ), "matern32"
     if name == "attentive":
         return dataclasses.replace(hyper, attentive=strong_attentive(11)), "attentive"
+    if name == "attentive-ard":  # base lengthscales stretched by the per-axis (18, 25) m
+        net = dataclasses.replace(strong_attentive(11), stretch_m=20.0)
+        return dataclasses.replace(hyper, attentive=net), "attentive"
     return hyper, "matern32"
 
 

@@ -2,7 +2,7 @@
 
 Lanes run parallel to the longer side of the area, so the pattern has as few turns as the area allows:
 along the direction in which the reachable free water is narrowest across (the least width of its convex
-hull, found on the hull's edge directions as rotating calipers do; a tie, within 1 %, goes to the one
+hull, found on the hull's edge directions as rotating calipers do; a tie, within 5 %, goes to the one
 nearest the x axis). `heading_deg` fixes the direction instead (0: lanes along +x). Parallel lines are
 centred across the free space and clipped to it, giving one or more lane pieces per line where land or an
 obstacle cuts it. They are flown in boustrophedon order, every other line reversed, starting with
@@ -57,8 +57,11 @@ FloatArray = NDArray[np.float64]
 _LANE_INSETS_M = (0.0, 1e-6, 1e-3, 1e-2, 0.1)
 """How far a lane piece's ends are pulled in, in turn, when its clipped ends test as not free."""
 
-_WIDTH_TIE = 0.01
-"""Directions at most this much wider than the narrowest count as a tie (see `narrowest_heading_deg`)."""
+_WIDTH_TIE = 0.05
+"""Directions at most this much wider than the narrowest count as a tie (see `narrowest_heading_deg`).
+
+On the shoreline bench window the hull's narrowest direction is 1.4 degrees off the x axis and 1.5 %
+narrower: it saves no lane, and the tilted lanes mapped 3 % worse on each of three seeds."""
 
 _NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 

@@ -106,6 +106,7 @@ class Mapper:
         self._flushing = asyncio.Lock()
         self._committing: asyncio.Future[int] | None = None
         self._writing: asyncio.Future[None] | None = None
+        self._restoring: asyncio.Future[Regressor] | None = None
         self._saved_through = max(0, ledger.next_sample_id - 1)  # on resume: every pending one is saved
         self.ready = asyncio.Event()
         """Set once the current worker has answered (cleared when it is restarted)."""
@@ -189,6 +190,8 @@ class Mapper:
             self._replied.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._replied.wait(), remaining)
+        if self._restoring is not None:
+            await asyncio.shield(self._restoring)  # the last reply's belief, not the one before it
         return True
 
     # -- batches -----------------------------------------------------------------------------------
@@ -277,11 +280,17 @@ class Mapper:
             )
         )
         await asyncio.shield(self._writing)
+        # A task of its own: `final_update` waits for it, so the map saved at the end is this batch's.
+        self._restoring = asyncio.ensure_future(self._restore_belief(reply))
         self._replied.set()
+        model = await asyncio.shield(self._restoring)
+        self.status.mean_entropy_nats = await asyncio.to_thread(self._mean_entropy, model)
+
+    async def _restore_belief(self, reply: WorkerReply) -> Regressor:
         model = await asyncio.to_thread(load_state, reply.state)
         self._version += 1
         self._set_belief(Belief(model, reply.batch_id, reply.state, self._version))
-        self.status.mean_entropy_nats = await asyncio.to_thread(self._mean_entropy, model)
+        return model
 
     def _count(self, reply: WorkerReply) -> None:
         self.status.samples_used = self.ledger.used

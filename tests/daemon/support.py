@@ -8,7 +8,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,3 +149,12 @@ async def _drain(stream: asyncio.StreamReader | None, into: bytearray) -> None:
 async def _watch(bus: ZenohBus, handle: Daemon) -> None:
     async for message in bus.subscribe(KEYS.status, 1024):
         handle.statuses.append(json.loads(message.payload))
+
+
+async def eventually(what: str, predicate: Callable[[], bool], timeout_s: float = 60.0) -> None:
+    """Wait until `predicate()` holds (a component's state, checked as it changes); fail naming `what`."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not within {timeout_s} s: {what}")
+        await asyncio.sleep(0.01)

@@ -1,0 +1,174 @@
+"""The mapper alone: a real zenoh bus, a real GP worker process, the store in a temp dir, a lockstep clock.
+
+The clock moves only when the test advances it, so each update period forms exactly one batch; the
+worker learns in wall time, which the test waits for as events (bounded), never as fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import signal
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from missiond.bus import ZenohBus
+from missiond.clock import LockstepClock
+from missiond.config import MissionConfig, load_config
+from missiond.mission.mapper import Belief, Mapper
+from missiond.mission.samples import Reading, SampleLedger, Validator
+from missiond.mission.status import MissionStatus
+from missiond.mission.store import MissionStore
+from missiond.planning import Workspace
+from missiond.ports import free_tcp_port
+from tests.daemon.support import eventually
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+BOUNDS = (0.0, 0.0, 100.0, 100.0)
+WORKSPACE = Workspace(bounds_m=BOUNDS, obstacles=[], clearance_m=1.0)
+WAIT_S = 60.0
+"""What only a bug would exceed: a worker importing torch on two busy cores takes a few seconds."""
+
+
+@dataclass
+class Rig:
+    """One mapper and what it was built from; `beliefs` are those `on_update` saw, in order."""
+
+    mapper: Mapper
+    config: MissionConfig
+    clock: LockstepClock
+    ledger: SampleLedger
+    store: MissionStore
+    status: MissionStatus
+    beliefs: list[Belief] = field(default_factory=list)
+    _t_s: float = 0.0
+
+    def offer(self, n: int) -> None:
+        """`n` accepted readings along a line through the workspace (a smooth field)."""
+        for i in range(n):
+            self._t_s += 0.2
+            x_m = 5.0 + (self._t_s * 7.0) % 90.0
+            y_m = 10.0 + i % 80
+            value = math.sin(x_m / 15.0) + 0.5 * math.cos(y_m / 20.0)
+            sample = self.ledger.offer(Reading("t", value, x_m, y_m, self._t_s))
+            assert not isinstance(sample, str), sample
+
+    def period(self) -> None:
+        """One update period of mission time: the mapper forms its batch."""
+        self.clock.advance(self.config.gp.update_period_s)
+
+    async def learned(self, batch_id: int) -> Belief:
+        """The belief once it ends with `batch_id`."""
+        await eventually(
+            f"belief of batch {batch_id}",
+            lambda: self.mapper.belief is not None and self.mapper.belief.batch_id >= batch_id,
+        )
+        assert self.mapper.belief is not None
+        return self.mapper.belief
+
+
+@contextlib.asynccontextmanager
+async def mapping(tmp_path: Path) -> AsyncIterator[Rig]:
+    """A running mapper (its worker answered); on exit the mapper is cancelled and its worker stopped."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    config = load_config(None, [f'zenoh.listen=["{endpoint}"]', 'zenoh.mode="peer"'])
+    clock = LockstepClock()
+    ledger = SampleLedger(Validator(BOUNDS, (-50.0, 50.0), fix_max_age_s=2.0))
+    store = MissionStore.open(tmp_path / "state", resume=False)
+    status = MissionStatus("usv1")
+    async with ZenohBus(config.zenoh) as bus:
+        mapper = Mapper(config, clock, ledger, store, bus, status, WORKSPACE)
+        rig = Rig(mapper, config, clock, ledger, store, status)
+        mapper.on_update = rig.beliefs.append
+        task = asyncio.create_task(mapper.run())
+        try:
+            await eventually("the worker's first answer", lambda: mapper.ready.is_set() or task.done())
+            assert not task.done(), task
+            yield rig
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            store.close()
+
+
+async def test_each_period_forms_one_batch_the_worker_learns_and_the_store_checkpoints(
+    tmp_path: Path,
+) -> None:
+    """A period's samples become one batch; its belief, checkpoint and counters follow, batch by batch."""
+    async with mapping(tmp_path) as rig:
+        assert rig.mapper.belief is None
+        rig.offer(30)
+        rig.period()
+        first = await rig.learned(1)
+        assert first.batch_id == 1
+        await eventually("the first checkpoint", lambda: rig.store.latest_checkpoint() is not None)
+        checkpoint = rig.store.latest_checkpoint()
+        assert checkpoint is not None
+        assert (checkpoint.batch_id, checkpoint.samples_used, checkpoint.state) == (1, 30, first.state)
+        assert (rig.status.gp_batches, rig.status.gp_updates, rig.status.samples_used) == (1, 1, 30)
+
+        rig.offer(20)
+        rig.period()
+        second = await rig.learned(2)
+        assert second.batch_id == 2
+        assert second.version > first.version
+        assert (rig.status.gp_batches, rig.status.gp_updates, rig.status.samples_used) == (2, 2, 50)
+        assert [b.batch_id for b in rig.beliefs] == [1, 2]
+        assert rig.store.unlearned_samples() == []
+        assert rig.ledger.balanced()
+        assert rig.ledger.pending == 0
+        mean, var = second.predict(np.array([[50.0, 50.0], [20.0, 70.0]]))
+        assert mean.shape == var.shape == (2,)
+        assert bool((var > 0.0).all())
+
+
+async def test_a_killed_worker_is_restarted_and_learns_what_it_had_not_answered(tmp_path: Path) -> None:
+    """kill -9 of the worker with a batch in flight: a new worker, and that batch is learned after all."""
+    async with mapping(tmp_path) as rig:
+        rig.offer(30)
+        rig.period()
+        await rig.learned(1)
+        first_pid = rig.status.worker_pid
+        rig.offer(25)
+        rig.period()
+        await eventually("the second batch sent", lambda: rig.status.gp_batches == 2)
+        os.kill(first_pid, signal.SIGKILL)
+        await eventually("a restarted worker", lambda: rig.status.worker_restarts == 1)
+        assert rig.status.worker_pid not in (0, first_pid)
+        second = await rig.learned(2)
+        assert second.batch_id == 2
+        assert rig.status.samples_used == 55
+        rig.offer(10)
+        rig.period()
+        third = await rig.learned(3)  # the new worker goes on learning
+        assert third.batch_id == 3
+        assert rig.status.samples_used == 65
+        assert rig.status.worker_restarts == 1
+
+
+async def test_final_update_learns_the_last_samples_and_every_batch_in_flight(tmp_path: Path) -> None:
+    """A batch still in flight and samples no period took yet: `final_update` returns once all are learned."""
+    async with mapping(tmp_path) as rig:
+        rig.offer(30)
+        rig.period()
+        await eventually("the first batch sent", lambda: rig.status.gp_batches == 1)
+        rig.offer(15)  # no period ends for these: only the final update takes them
+        assert await rig.mapper.final_update(timeout_s=WAIT_S)
+        assert rig.ledger.in_flight() == []
+        assert rig.ledger.pending == 0
+        assert rig.status.gp_batches == 2
+        assert rig.status.samples_used == 45
+        belief = rig.mapper.belief
+        assert belief is not None
+        assert belief.batch_id == 2
+        checkpoint = rig.store.latest_checkpoint()
+        assert checkpoint is not None
+        assert (checkpoint.batch_id, checkpoint.samples_used) == (2, 45)

@@ -1,0 +1,263 @@
+"""The replanner alone: a real RRT* on a small workspace and a flat belief, a lockstep clock, and a
+stand-in for the follower (what the replanner reads of it: progress, state, the link's mode; what it
+writes: the path), so the test says where the boat is along its route."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import threading
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.clock import LockstepClock
+from missiond.mission.replanner import DEADLINE_POLL_S, POLL_S, Replanner
+from missiond.mission.status import MissionStatus
+from missiond.planning import Route, Workspace
+from missiond.planning.flat_belief import FlatBelief
+from missiond.planning.planner_options import PlannerOptions
+from missiond.planning.protocol import Belief, Planner, PointLike
+from missiond.planning.registry import build_planner
+from missiond.vehicle.adapter import FollowerProgress, FollowerState
+from tests.daemon.support import eventually
+
+WORKSPACE = Workspace(bounds_m=(0.0, 0.0, 100.0, 100.0), obstacles=[], clearance_m=1.0)
+FRACTION = 0.7
+BUDGET_M = 500.0
+WAIT_S = 60.0
+"""Wall seconds only a bug would exceed (a small RRT* plans in well under one)."""
+
+
+async def settle() -> None:
+    """Let every task that is ready run (no wall-time wait)."""
+    for _ in range(10):
+        await asyncio.sleep(0)
+
+
+class StandInFollower:
+    """Where the boat is along the route it was given: the test moves it; `set_path` as the follower's."""
+
+    def __init__(self, clock: LockstepClock) -> None:
+        self.clock = clock
+        self.state: FollowerState = "following"
+        self.link = SimpleNamespace(status=SimpleNamespace(mode="GUIDED", armed=True))
+        self.route: NDArray[np.float64] = np.empty((0, 2))
+        self.along_m = 0.0
+        self.paths: list[NDArray[np.float64]] = []
+
+    def _cumulative_m(self) -> NDArray[np.float64]:
+        steps = np.linalg.norm(np.diff(self.route, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(steps)])
+
+    @property
+    def waypoint_index(self) -> int:
+        """The waypoint the boat heads for (the end of the segment it is on)."""
+        index = int(np.searchsorted(self._cumulative_m(), self.along_m, side="right"))
+        return min(max(index, 1), len(self.route) - 1)
+
+    @property
+    def remaining_m(self) -> float:
+        return float(self._cumulative_m()[-1] - self.along_m)
+
+    def position(self) -> NDArray[np.float64]:
+        cumulative = self._cumulative_m()
+        return np.array([np.interp(self.along_m, cumulative, self.route[:, k]) for k in (0, 1)])
+
+    @property
+    def progress(self) -> FollowerProgress:
+        return FollowerProgress(
+            self.state,
+            True,
+            len(self.paths),
+            self.waypoint_index,
+            len(self.route),
+            self.along_m,
+            self.remaining_m,
+            0.0,
+            0.0,
+            0.0,
+            self.clock.now_s(),
+        )
+
+    def set_path(self, waypoints: list[list[float]]) -> None:
+        """A spliced route starts with the segment the boat is on: the boat keeps its place on it."""
+        route = np.asarray(waypoints, dtype=np.float64)
+        self.along_m = float(np.linalg.norm(self.position() - route[0])) if len(self.route) else 0.0
+        self.route = route
+        self.paths.append(route)
+        if self.state == "done" and self.remaining_m > 0.0:
+            self.state = "following"
+
+    def drive_to(self, remaining_m: float) -> None:
+        """The boat moves on until `remaining_m` of its route is left."""
+        self.along_m = float(self._cumulative_m()[-1] - remaining_m)
+
+    def finish(self) -> None:
+        """The boat reaches its route's end and holds there (GUIDED)."""
+        self.drive_to(0.0)
+        self.state = "done"
+
+
+@dataclass
+class Asked:
+    """One call of the planner: the follower's state and route left then, and where it planned from."""
+
+    state: FollowerState
+    remaining_m: float
+    start: NDArray[np.float64]
+
+
+@dataclass
+class GatedPlanner:
+    """The real planner behind a gate the test may hold shut (a plan that takes its time)."""
+
+    planner: Planner
+    follower: StandInFollower
+    gate: threading.Event = field(default_factory=threading.Event)
+    asked: list[Asked] = field(default_factory=list)
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route:
+        progress = self.follower.progress
+        self.asked.append(Asked(progress.state, progress.remaining_m, np.array(start, dtype=np.float64)))
+        assert self.gate.wait(WAIT_S), "the test never opened the gate"
+        return self.planner.plan(start, belief, budget_m)
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+
+@dataclass
+class Rig:
+    """A running replanner and its parts; `routes` are the (plan, whole route) pairs it reported."""
+
+    replanner: Replanner
+    planner: GatedPlanner
+    follower: StandInFollower
+    clock: LockstepClock
+    status: MissionStatus
+    initial: Route
+    routes: list[tuple[Route, NDArray[np.float64]]]
+
+    async def poll(self, seconds: float = POLL_S) -> None:
+        """Mission time for one look at the boat's progress."""
+        self.clock.advance(seconds)
+        await settle()
+
+
+@contextlib.asynccontextmanager
+async def replanning(*, gate_open: bool = True) -> AsyncIterator[Rig]:
+    """A replanner running on the initial survey route (a real RRT* plan on the flat belief)."""
+    clock = LockstepClock()
+    status = MissionStatus("usv1")
+    rrt = build_planner(PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3), WORKSPACE)
+    follower = StandInFollower(clock)
+    planner = GatedPlanner(rrt, follower)
+    if gate_open:
+        planner.gate.set()
+    routes: list[tuple[Route, NDArray[np.float64]]] = []
+    replanner = Replanner(
+        planner,
+        cast(Any, follower),
+        clock,
+        status,
+        belief=FlatBelief,
+        replan_at_fraction=FRACTION,
+        budget_m=BUDGET_M,
+        on_route=lambda route, whole: routes.append((route, whole)),
+    )
+    initial = rrt.plan(np.array([30.0, 50.0]), FlatBelief(), 40.0)
+    assert initial.length_m > 10.0
+    replanner.set_initial(initial)
+    follower.set_path(initial.waypoints.tolist())
+    task = asyncio.create_task(replanner.run())
+    await settle()
+    try:
+        yield Rig(replanner, planner, follower, clock, status, initial, routes)
+    finally:
+        planner.gate.set()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+def due_left_m(plan_m: float) -> float:
+    """The route left at which the replan fraction of a `plan_m` plan is driven."""
+    return (1.0 - FRACTION) * plan_m
+
+
+async def test_a_plan_is_asked_at_the_due_fraction_and_spliced_onto_the_route() -> None:
+    """Before the fraction no plan; at it, one plan from the route's end, spliced from the boat's segment."""
+    async with replanning() as rig:
+        first_m = rig.initial.length_m
+        rig.follower.drive_to(due_left_m(first_m) + 2.0)
+        await rig.poll()
+        rig.follower.drive_to(due_left_m(first_m) - 0.5)
+        await rig.poll()
+        await eventually("the spliced route", lambda: len(rig.routes) == 2)
+        [asked] = rig.planner.asked
+        assert asked.remaining_m <= due_left_m(first_m)
+        np.testing.assert_array_equal(asked.start, rig.initial.waypoints[-1])
+
+        plan, whole = rig.routes[1]
+        assert not plan.is_empty
+        np.testing.assert_array_equal(rig.follower.paths[-1], whole)
+        np.testing.assert_array_equal(whole[-len(plan.waypoints) :], plan.waypoints)
+        segment = rig.initial.waypoints[asked_index(rig) - 1 :]
+        np.testing.assert_array_equal(whole[: len(segment)], segment)
+        np.testing.assert_array_equal(rig.replanner.route, whole)
+        assert rig.status.replans == 1
+        assert rig.status.missed_replan_deadlines == 0
+        assert rig.status.planned_m == first_m + plan.length_m
+
+
+def asked_index(rig: Rig) -> int:
+    """The waypoint the boat headed for on the initial route when the plan was spliced."""
+    along_m = rig.initial.length_m - rig.planner.asked[0].remaining_m
+    steps = np.linalg.norm(np.diff(rig.initial.waypoints, axis=0), axis=1)
+    cumulative = np.concatenate([[0.0], np.cumsum(steps)])
+    return min(max(int(np.searchsorted(cumulative, along_m, side="right")), 1), len(cumulative) - 1)
+
+
+async def test_a_plan_not_ready_when_the_route_ends_counts_one_missed_deadline() -> None:
+    """The boat reaches its route's end while the planner works: one missed deadline, then the splice."""
+    async with replanning(gate_open=False) as rig:
+        rig.follower.drive_to(due_left_m(rig.initial.length_m) - 0.5)
+        await rig.poll()
+        await eventually("the plan asked for", lambda: len(rig.planner.asked) == 1)
+        rig.follower.finish()
+        await rig.poll(DEADLINE_POLL_S)
+        assert rig.status.missed_replan_deadlines == 1
+        await rig.poll(DEADLINE_POLL_S)
+        assert rig.status.missed_replan_deadlines == 1  # once per route: the boat holds at its end
+        rig.planner.gate.set()
+        await eventually("the late plan spliced", lambda: len(rig.routes) == 2)
+        assert rig.follower.state == "following"
+        assert (rig.status.replans, rig.status.missed_replan_deadlines) == (1, 1)
+
+
+async def test_an_overridden_boat_gets_no_plan() -> None:
+    """Taken over while a plan is made, the plan is dropped; while overridden, none is asked for."""
+    async with replanning(gate_open=False) as rig:
+        rig.follower.drive_to(due_left_m(rig.initial.length_m) - 0.5)
+        await rig.poll()
+        await eventually("the plan asked for", lambda: len(rig.planner.asked) == 1)
+        rig.follower.state = "overridden"
+        rig.follower.link.status = SimpleNamespace(mode="MANUAL", armed=True)
+        rig.planner.gate.set()
+        await eventually("the plan made", lambda: not math.isnan(rig.status.last_replan_seconds))
+        for _ in range(5):
+            await rig.poll()
+        rig.follower.finish()
+        rig.follower.state = "overridden"
+        for _ in range(5):
+            await rig.poll()
+        assert len(rig.planner.asked) == 1
+        assert len(rig.follower.paths) == 1
+        assert len(rig.routes) == 1
+        assert rig.status.replans == 0

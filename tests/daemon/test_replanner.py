@@ -1,11 +1,15 @@
-"""The replanner alone: a real RRT* on a small workspace and a flat belief, a lockstep clock, and a
-stand-in for the follower (what the replanner reads of it: progress, state, the link's mode; what it
-writes: the path), so the test says where the boat is along its route."""
+"""The replanner alone: a real RRT* on a small workspace and a flat belief, on a lockstep clock.
+
+The first tests use a stand-in for the follower (what the replanner reads of it: progress, state, the
+link's mode; what it writes: the path), so the test says where the boat is along its route; the last
+drives the real `PathFollower` over the in-process lockstep SITL (`missiond.bench.lockstep`).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import math
 import threading
 from collections.abc import AsyncIterator
@@ -14,9 +18,13 @@ from types import SimpleNamespace
 from typing import Any, cast
 
 import numpy as np
+import pytest
 from numpy.typing import NDArray
 
+from missiond.bench.lockstep import Lockstep
 from missiond.clock import LockstepClock
+from missiond.config import MissionConfig, load_config
+from missiond.field import SyntheticField
 from missiond.mission.replanner import DEADLINE_POLL_S, POLL_S, Replanner
 from missiond.mission.status import MissionStatus
 from missiond.planning import Route, Workspace
@@ -24,7 +32,11 @@ from missiond.planning.flat_belief import FlatBelief
 from missiond.planning.planner_options import PlannerOptions
 from missiond.planning.protocol import Belief, Planner, PointLike
 from missiond.planning.registry import build_planner
-from missiond.vehicle.adapter import FollowerProgress, FollowerState
+from missiond.ports import free_udp_port
+from missiond.sitl import SitlServer, SitlSimulator
+from missiond.vehicle.adapter import FollowerProgress, FollowerState, PathFollower
+from missiond.vehicle.link import MavlinkLink
+from missiond.vehicle.options import LinkOptions
 from tests.daemon.support import eventually
 
 WORKSPACE = Workspace(bounds_m=(0.0, 0.0, 100.0, 100.0), obstacles=[], clearance_m=1.0)
@@ -261,3 +273,97 @@ async def test_an_overridden_boat_gets_no_plan() -> None:
         assert len(rig.follower.paths) == 1
         assert len(rig.routes) == 1
         assert rig.status.replans == 0
+
+
+@dataclass
+class CountingPlanner:
+    """The real planner; `busy` while a plan is being made (the lockstep driver stops the clock then)."""
+
+    planner: Planner
+    asked: int = 0
+    busy: bool = False
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route:
+        self.asked += 1
+        self.busy = True
+        try:
+            return self.planner.plan(start, belief, budget_m)
+        finally:
+            self.busy = False
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+
+@pytest.mark.network  # the SITL talks MAVLink over loopback UDP
+async def test_with_the_real_follower_on_a_lockstep_sitl_the_route_never_runs_out() -> None:
+    """The follower drives each spliced plan; the next comes at the fraction, and no deadline is missed."""
+    config = load_config(None)
+    port = free_udp_port()
+    link_options = dataclasses.replace(config.link, url=f"udpin:127.0.0.1:{port}", allow_arm=True)
+    clock, status = LockstepClock(), MissionStatus("usv1")
+    planner = CountingPlanner(
+        build_planner(PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3), WORKSPACE)
+    )
+    routes: list[NDArray[np.float64]] = []
+    sim = SitlSimulator(config.sitl, config.vessel, SyntheticField())
+    async with SitlServer(sim, f"udpout:127.0.0.1:{port}") as server:
+        step = Lockstep(clock, server, 0.2)
+        stack = contextlib.AsyncExitStack()
+        try:
+            await _fly_three_plans(step, stack, link_options, config, planner, status, routes)
+        finally:
+            await step.until(stack.aclose())  # the follower's HOLD waits for its ACK in lockstep time
+
+
+async def _fly_three_plans(
+    step: Lockstep,
+    stack: contextlib.AsyncExitStack,
+    link_options: LinkOptions,
+    config: MissionConfig,
+    planner: CountingPlanner,
+    status: MissionStatus,
+    routes: list[NDArray[np.float64]],
+) -> None:
+    """Connect, start on a first plan, and tick until three more are spliced; the checks at the end."""
+    clock = step.clock
+    link = MavlinkLink(link_options, clock)
+    entering = asyncio.ensure_future(stack.enter_async_context(link))
+    await eventually("the link's socket open", lambda: link.transport.is_open or entering.done())
+    await step.until(entering)
+    follower = await step.until(stack.enter_async_context(PathFollower(link, config.guidance, clock)))
+    fix = await step.until(anext(aiter(link.positions())))
+    replanner = Replanner(
+        planner,
+        follower,
+        clock,
+        status,
+        belief=FlatBelief,
+        replan_at_fraction=FRACTION,
+        budget_m=BUDGET_M,
+        on_route=lambda route, whole: routes.append(whole),
+        speed_mps=config.guidance.cruise_speed_mps,
+    )
+    initial = planner.planner.plan(WORKSPACE.nearest_free_point(fix.xy), FlatBelief(), 30.0)
+    replanner.set_initial(initial)
+    await step.until(follower.start(initial.waypoints.tolist()))
+    task = asyncio.create_task(replanner.run())
+    try:
+        while status.replans < 3:
+            assert clock.now_s() < 600.0, f"three plans not spliced in 600 s of mission time: {status}"
+            if planner.busy or planner.asked > status.replans + status.replans_failed:
+                # the clock stands still while the planner works (the bench's lockstep): wait for it
+                await eventually(
+                    "the plan taken", lambda: planner.asked == status.replans + status.replans_failed
+                )
+            await step.tick()
+            assert follower.state == "following"  # the route never ran out
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    assert status.missed_replan_deadlines == 0
+    assert status.replans_failed == 0
+    np.testing.assert_array_equal(follower.guidance.waypoints, routes[-1])
+    assert follower.progress.path_version == 4  # the survey and three spliced plans
+    assert follower.progress.travelled_m > initial.length_m

@@ -106,7 +106,11 @@ async def test_each_period_forms_one_batch_the_worker_learns_and_the_store_check
     async with mapping(tmp_path) as rig:
         assert rig.mapper.belief is None
         rig.offer(30)
-        rig.period()
+        rig.clock.advance(rig.config.gp.update_period_s / 2)
+        for _ in range(10):
+            await asyncio.sleep(0)  # whatever a half period woke has run: nothing did
+        assert (rig.status.gp_batches, rig.ledger.buffered) == (0, 30)
+        rig.clock.advance(rig.config.gp.update_period_s / 2)
         first = await rig.learned(1)
         assert first.batch_id == 1
         await eventually("the first checkpoint", lambda: rig.store.latest_checkpoint() is not None)

@@ -12,7 +12,7 @@ import contextlib
 import dataclasses
 import math
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any, cast
@@ -144,6 +144,18 @@ class GatedPlanner:
         self.planner.reset()
 
 
+class WatchedClock(LockstepClock):
+    """A lockstep clock that remembers each sleep: (the time it was asked at, its length)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sleeps: list[tuple[float, float]] = []
+
+    def sleep(self, duration_s: float) -> Awaitable[None]:
+        self.sleeps.append((self.now_s(), duration_s))
+        return super().sleep(duration_s)
+
+
 @dataclass
 class Rig:
     """A running replanner and its parts; `routes` are the (plan, whole route) pairs it reported."""
@@ -151,21 +163,32 @@ class Rig:
     replanner: Replanner
     planner: GatedPlanner
     follower: StandInFollower
-    clock: LockstepClock
+    clock: WatchedClock
     status: MissionStatus
     initial: Route
     routes: list[tuple[Route, NDArray[np.float64]]]
 
-    async def poll(self, seconds: float = POLL_S) -> None:
-        """Mission time for one look at the boat's progress."""
+    async def advance(self, seconds: float) -> None:
+        """Mission time moves on; what it wakes runs."""
         self.clock.advance(seconds)
         await settle()
+
+    async def poll(self, every_s: float = POLL_S) -> None:
+        """One look of the loop that looks every `every_s`, done: it is asleep again, from now.
+
+        The planning loop sleeps again only once a plan it asked for is spliced or dropped, so a plan
+        wrongly asked for here is in `planner.asked` by the time this returns.
+        """
+        await self.advance(every_s)
+        await eventually(
+            f"the {every_s} s loop asleep again", lambda: (self.clock.now_s(), every_s) in self.clock.sleeps
+        )
 
 
 @contextlib.asynccontextmanager
 async def replanning(*, gate_open: bool = True) -> AsyncIterator[Rig]:
     """A replanner running on the initial survey route (a real RRT* plan on the flat belief)."""
-    clock = LockstepClock()
+    clock = WatchedClock()
     status = MissionStatus("usv1")
     rrt = build_planner(PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3), WORKSPACE)
     follower = StandInFollower(clock)
@@ -209,6 +232,7 @@ async def test_a_plan_is_asked_at_the_due_fraction_and_spliced_onto_the_route() 
         first_m = rig.initial.length_m
         rig.follower.drive_to(due_left_m(first_m) + 2.0)
         await rig.poll()
+        assert rig.planner.asked == []
         rig.follower.drive_to(due_left_m(first_m) - 0.5)
         await rig.poll()
         await eventually("the spliced route", lambda: len(rig.routes) == 2)
@@ -240,7 +264,7 @@ async def test_a_plan_not_ready_when_the_route_ends_counts_one_missed_deadline()
     """The boat reaches its route's end while the planner works: one missed deadline, then the splice."""
     async with replanning(gate_open=False) as rig:
         rig.follower.drive_to(due_left_m(rig.initial.length_m) - 0.5)
-        await rig.poll()
+        await rig.advance(POLL_S)  # the planning loop waits for the plan now: it will not sleep again yet
         await eventually("the plan asked for", lambda: len(rig.planner.asked) == 1)
         rig.follower.finish()
         await rig.poll(DEADLINE_POLL_S)
@@ -257,7 +281,7 @@ async def test_an_overridden_boat_gets_no_plan() -> None:
     """Taken over while a plan is made, the plan is dropped; while overridden, none is asked for."""
     async with replanning(gate_open=False) as rig:
         rig.follower.drive_to(due_left_m(rig.initial.length_m) - 0.5)
-        await rig.poll()
+        await rig.advance(POLL_S)  # the planning loop waits for the plan now: it will not sleep again yet
         await eventually("the plan asked for", lambda: len(rig.planner.asked) == 1)
         rig.follower.state = "overridden"
         rig.follower.link.status = SimpleNamespace(mode="MANUAL", armed=True)

@@ -145,8 +145,10 @@ async def test_a_killed_worker_is_restarted_and_learns_what_it_had_not_answered(
         rig.period()
         await eventually("the second batch sent", lambda: rig.status.gp_batches == 2)
         os.kill(first_pid, signal.SIGKILL)
-        await eventually("a restarted worker", lambda: rig.status.worker_restarts == 1)
-        assert rig.status.worker_pid not in (0, first_pid)
+        await eventually(
+            "a restarted worker",
+            lambda: rig.status.worker_restarts == 1 and rig.status.worker_pid not in (0, first_pid),
+        )
         second = await rig.learned(2)
         assert second.batch_id == 2
         assert rig.status.samples_used == 55

@@ -40,6 +40,8 @@ from missiond.vehicle.options import LinkOptions
 from tests.daemon.support import eventually
 
 WORKSPACE = Workspace(bounds_m=(0.0, 0.0, 100.0, 100.0), obstacles=[], clearance_m=1.0)
+PLANNER = PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3)
+"""A small RRT*: a plan takes milliseconds."""
 FRACTION = 0.7
 BUDGET_M = 500.0
 WAIT_S = 60.0
@@ -144,16 +146,25 @@ class GatedPlanner:
         self.planner.reset()
 
 
-class WatchedClock(LockstepClock):
-    """A lockstep clock that remembers each sleep: (the time it was asked at, its length)."""
+class WatchedClock:
+    """The replanner's view of a lockstep clock: the same time, and each of its sleeps remembered."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, clock: LockstepClock) -> None:
+        self.clock = clock
         self.sleeps: list[tuple[float, float]] = []
+        """(the mission time it was asked at, its length)"""
+
+    def now_s(self) -> float:
+        return self.clock.now_s()
 
     def sleep(self, duration_s: float) -> Awaitable[None]:
         self.sleeps.append((self.now_s(), duration_s))
-        return super().sleep(duration_s)
+        return self.clock.sleep(duration_s)
+
+    def asleep(self, every_s: float = POLL_S) -> bool:
+        """The loop that sleeps `every_s` sleeps until later: its look (and any plan it asked for) is done."""
+        t_s, slept_s = next((s for s in reversed(self.sleeps) if s[1] == every_s), (-math.inf, every_s))
+        return t_s + slept_s > self.now_s()
 
 
 @dataclass
@@ -163,7 +174,8 @@ class Rig:
     replanner: Replanner
     planner: GatedPlanner
     follower: StandInFollower
-    clock: WatchedClock
+    clock: LockstepClock
+    watched: WatchedClock
     status: MissionStatus
     initial: Route
     routes: list[tuple[Route, NDArray[np.float64]]]
@@ -180,17 +192,16 @@ class Rig:
         wrongly asked for here is in `planner.asked` by the time this returns.
         """
         await self.advance(every_s)
-        await eventually(
-            f"the {every_s} s loop asleep again", lambda: (self.clock.now_s(), every_s) in self.clock.sleeps
-        )
+        await eventually(f"the {every_s} s loop asleep again", lambda: self.watched.asleep(every_s))
 
 
 @contextlib.asynccontextmanager
 async def replanning(*, gate_open: bool = True) -> AsyncIterator[Rig]:
     """A replanner running on the initial survey route (a real RRT* plan on the flat belief)."""
-    clock = WatchedClock()
+    clock = LockstepClock()
+    watched = WatchedClock(clock)
     status = MissionStatus("usv1")
-    rrt = build_planner(PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3), WORKSPACE)
+    rrt = build_planner(PLANNER, WORKSPACE)
     follower = StandInFollower(clock)
     planner = GatedPlanner(rrt, follower)
     if gate_open:
@@ -199,7 +210,7 @@ async def replanning(*, gate_open: bool = True) -> AsyncIterator[Rig]:
     replanner = Replanner(
         planner,
         cast(Any, follower),
-        clock,
+        watched,
         status,
         belief=FlatBelief,
         replan_at_fraction=FRACTION,
@@ -213,7 +224,7 @@ async def replanning(*, gate_open: bool = True) -> AsyncIterator[Rig]:
     task = asyncio.create_task(replanner.run())
     await settle()
     try:
-        yield Rig(replanner, planner, follower, clock, status, initial, routes)
+        yield Rig(replanner, planner, follower, clock, watched, status, initial, routes)
     finally:
         planner.gate.set()
         task.cancel()
@@ -299,26 +310,6 @@ async def test_an_overridden_boat_gets_no_plan() -> None:
         assert rig.status.replans == 0
 
 
-@dataclass
-class CountingPlanner:
-    """The real planner; `busy` while a plan is being made (the lockstep driver stops the clock then)."""
-
-    planner: Planner
-    asked: int = 0
-    busy: bool = False
-
-    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route:
-        self.asked += 1
-        self.busy = True
-        try:
-            return self.planner.plan(start, belief, budget_m)
-        finally:
-            self.busy = False
-
-    def reset(self) -> None:
-        self.planner.reset()
-
-
 @pytest.mark.network  # the SITL talks MAVLink over loopback UDP
 async def test_with_the_real_follower_on_a_lockstep_sitl_the_route_never_runs_out() -> None:
     """The follower drives each spliced plan; the next comes at the fraction, and no deadline is missed."""
@@ -326,41 +317,40 @@ async def test_with_the_real_follower_on_a_lockstep_sitl_the_route_never_runs_ou
     port = free_udp_port()
     link_options = dataclasses.replace(config.link, url=f"udpin:127.0.0.1:{port}", allow_arm=True)
     clock, status = LockstepClock(), MissionStatus("usv1")
-    planner = CountingPlanner(
-        build_planner(PlannerOptions(kind="rrtstar", n_max=80, decision_radius_m=20.0, seed=3), WORKSPACE)
-    )
+    planner = build_planner(PLANNER, WORKSPACE)
     routes: list[NDArray[np.float64]] = []
     sim = SitlSimulator(config.sitl, config.vessel, SyntheticField())
     async with SitlServer(sim, f"udpout:127.0.0.1:{port}") as server:
-        step = Lockstep(clock, server, 0.2)
+        step = Lockstep(clock, server, 0.2)  # the follower's setpoint period
         stack = contextlib.AsyncExitStack()
         try:
-            await _fly_three_plans(step, stack, link_options, config, planner, status, routes)
+            await _fly_three_plans(step, clock, stack, link_options, config, planner, status, routes)
         finally:
             await step.until(stack.aclose())  # the follower's HOLD waits for its ACK in lockstep time
 
 
 async def _fly_three_plans(
     step: Lockstep,
+    clock: LockstepClock,
     stack: contextlib.AsyncExitStack,
     link_options: LinkOptions,
     config: MissionConfig,
-    planner: CountingPlanner,
+    planner: Planner,
     status: MissionStatus,
     routes: list[NDArray[np.float64]],
 ) -> None:
     """Connect, start on a first plan, and tick until three more are spliced; the checks at the end."""
-    clock = step.clock
     link = MavlinkLink(link_options, clock)
     entering = asyncio.ensure_future(stack.enter_async_context(link))
     await eventually("the link's socket open", lambda: link.transport.is_open or entering.done())
     await step.until(entering)
     follower = await step.until(stack.enter_async_context(PathFollower(link, config.guidance, clock)))
     fix = await step.until(anext(aiter(link.positions())))
+    watched = WatchedClock(clock)
     replanner = Replanner(
         planner,
         follower,
-        clock,
+        watched,
         status,
         belief=FlatBelief,
         replan_at_fraction=FRACTION,
@@ -368,19 +358,16 @@ async def _fly_three_plans(
         on_route=lambda route, whole: routes.append(whole),
         speed_mps=config.guidance.cruise_speed_mps,
     )
-    initial = planner.planner.plan(WORKSPACE.nearest_free_point(fix.xy), FlatBelief(), 30.0)
+    initial = planner.plan(WORKSPACE.nearest_free_point(fix.xy), FlatBelief(), 30.0)
     replanner.set_initial(initial)
     await step.until(follower.start(initial.waypoints.tolist()))
     task = asyncio.create_task(replanner.run())
     try:
         while status.replans < 3:
             assert clock.now_s() < 600.0, f"three plans not spliced in 600 s of mission time: {status}"
-            if planner.busy or planner.asked > status.replans + status.replans_failed:
-                # the clock stands still while the planner works (the bench's lockstep): wait for it
-                await eventually(
-                    "the plan taken", lambda: planner.asked == status.replans + status.replans_failed
-                )
             await step.tick()
+            # the clock stands still while the planner works (the bench's lockstep): wait for it
+            await eventually("the replanner's look done", watched.asleep)
             assert follower.state == "following"  # the route never ran out
     finally:
         task.cancel()

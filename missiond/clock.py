@@ -14,7 +14,7 @@ from collections.abc import Awaitable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from missiond.options import InvalidOptionError, Options
+from missiond.options import InvalidOptionError, Options, option
 
 ClockKind = Literal["realtime", "scaled", "lockstep"]
 
@@ -127,7 +127,7 @@ def make_clock(spec: ClockSpec) -> ScaledClock | LockstepClock:
 class ClockOptions(Options):
     """`realtime` on a boat, `scaled:N` for an accelerated simulation, `lockstep` for tests."""
 
-    mode: str = "scaled:20"
+    mode: str = option("scaled:20", doc="realtime, scaled:N (N x real time) or lockstep (tests, bench)")
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-from missiond.options import Options
+from missiond.options import Options, option
 
 LogFormat = Literal["text", "json"]
 _RESERVED = set(vars(logging.makeLogRecord({}))) | {"message", "asctime"}
@@ -22,8 +22,8 @@ LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 class LoggingOptions(Options):
     """Log level and format (`json` writes one JSON object a line, for journald)."""
 
-    level: LogLevel = "INFO"
-    format: LogFormat = "text"
+    level: LogLevel = option("INFO", doc="the lowest level logged")
+    format: LogFormat = option("text", doc="text, or json: one JSON object a line (journald)")
 
 
 class JsonFormatter(logging.Formatter):

@@ -18,11 +18,13 @@ class FieldOptions(Options):
     without a scale tag, as the Swan GeoTIFF does).
     """
 
-    kind: Literal["synthetic", "raster"] = "synthetic"
-    path: str = ""
+    kind: Literal["synthetic", "raster"] = option(
+        "synthetic", doc="a seeded synthetic field or a raster file"
+    )
+    path: str = option("", doc="raster: the .npz or GeoTIFF file (relative: to the working directory)")
     window_m: tuple[float, ...] = option((), doc="[x0, y0, width, height] crop, metres from the SW cell")
-    seed: int = 0
-    size_m: tuple[float, float] = option((100.0, 100.0), 1.0, 1.0e5)
+    seed: int = option(0, doc="synthetic: seed of the field's bumps")
+    size_m: tuple[float, float] = option((100.0, 100.0), 1.0, 1.0e5, doc="synthetic: width, height in metres")
     crs: str = option("", doc='CRS of a raster that names none, e.g. "EPSG:28350", or "local"')
     value_scale: float = option(1.0, doc="multiplies the raster's values (after the file's own scale)")
     value_offset: float = option(0.0, doc="added to the raster's values after value_scale")

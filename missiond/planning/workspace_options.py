@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from missiond.options import InvalidOptionError, Options, option
 
@@ -17,11 +17,12 @@ class WorkspaceOptions(Options):
     bounds_m: tuple[float, ...] = option(
         (), -1.0e7, 1.0e7, doc="[x0, y0, width, height] in local metres; empty: the field's extent"
     )
-    obstacles: list[list[tuple[float, float]]] = field(
-        default_factory=lambda: [
+    obstacles: list[list[tuple[float, float]]] = option(
+        [
             [(20.0, 20.0), (40.0, 20.0), (40.0, 45.0)],
             [(60.0, 55.0), (80.0, 55.0), (80.0, 75.0), (60.0, 75.0)],
-        ]
+        ],
+        doc="polygons of [x, y] local metres the boat must not enter",
     )
     obstacles_geojson: str = option("", doc="a GeoJSON file of obstacle polygons (added to `obstacles`)")
     clearance_m: float = option(1.0, 0.0, 100.0, doc="keep this far from obstacles and land")

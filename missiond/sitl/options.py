@@ -82,8 +82,9 @@ class SitlOptions(Options):
     hud_rate_hz: float = option(5.0, 0.0, 50.0, doc="VFR_HUD rate")
     sensor_rate_hz: float = option(5.0, 0.0, 50.0, doc="point-sensor readings per second")
     sensor_noise_sd: float = option(0.05, 0.0, 1.0e6, doc="sensor noise in the field's units")
-    sensor_kind: SensorKind = "named_value"
-    """depth (DISTANCE_SENSOR and WATER_DEPTH) or named_value (NAMED_VALUE_FLOAT)."""
+    sensor_kind: SensorKind = option(
+        "named_value", doc="depth (DISTANCE_SENSOR and WATER_DEPTH) or named_value (NAMED_VALUE_FLOAT)"
+    )
     sensor_name: str = option("FIELD", doc="NAMED_VALUE_FLOAT name (1-10 ASCII characters)")
     sensor_min_depth_m: float = option(0.1, 0.0, 655.0, doc="the sounder's shallowest depth")
     sensor_max_depth_m: float = option(200.0, 0.0, 655.0, open_low=True, doc="the sounder's deepest depth")

@@ -120,8 +120,7 @@ class GuidanceOptions(Options):
     drift_min_speed_mps: float = option(0.3, 0.0, 20.0, doc="below this speed the course is not trusted")
     setpoint_rate_hz: float = option(5.0, 0.5, 50.0, doc="guided setpoints per second")
     fix_max_age_s: float = option(1.0, 0.05, 10.0, doc="no setpoint from a fix older than this")
-    mode: GuidanceMode = "velocity_yaw"
-    """velocity_yaw (Rover mask 2535) or position (0x0DFC)."""
+    mode: GuidanceMode = option("velocity_yaw", doc="velocity_yaw (Rover mask 2535) or position (0x0DFC)")
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -28,8 +28,9 @@ class SensorOptions(Options):
     the virtual sensor does not report one; unset, `mission.value_min` / `value_max` apply.
     """
 
-    kind: SensorKind = "mavlink"
-    """mavlink: the autopilot's readings; virtual: sample [field] at each fix."""
+    kind: SensorKind = option(
+        "mavlink", doc="mavlink: the autopilot's readings; virtual: [field] at each fix"
+    )
     value_min: float | None = option(None, doc="lowest valid reading, sensor units; unset: mission's")
     value_max: float | None = option(None, doc="highest valid reading, sensor units; unset: mission's")
     noise_sd: float = option(0.05, 0.0, 1.0e6, doc="virtual: Gaussian noise, sensor units")

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from missiond.config import ConfigError, MissionConfig, load_config
+from missiond.config.default_file import default_toml, toml_value
 from missiond.config.loader import parse_value
 
 
@@ -30,8 +34,35 @@ def test_config_shipped_configs_load(repo_root: Path) -> None:
 
 
 def test_config_default_toml_spells_out_the_defaults(repo_root: Path) -> None:
-    """configs/default.toml is the embedded default mission, key for key."""
-    assert load_config(repo_root / "configs" / "default.toml", environ={}) == MissionConfig()
+    """configs/default.toml is the embedded default mission, key for key, generated from the options."""
+    path = repo_root / "configs" / "default.toml"
+    assert load_config(path, environ={}) == MissionConfig()
+    assert path.read_text() == default_toml(), (
+        "regenerate: .venv/bin/python -m missiond.config --default-toml configs/default.toml"
+    )
+
+
+def test_config_every_option_has_its_doc() -> None:
+    """Every key of every table says what it is (the reference and the default file render it)."""
+    config = MissionConfig()
+    undocumented = [
+        f"{table.name}.{item.name}"
+        for table in dataclasses.fields(MissionConfig)
+        for item in dataclasses.fields(getattr(config, table.name))
+        if not item.metadata.get("doc")
+    ]
+    assert undocumented == []
+
+
+@pytest.mark.parametrize(
+    ("value", "literal"),
+    [(True, "true"), (3, "3"), (0.25, "0.25"), (float("inf"), "inf"), ('a "b"', '"a \\"b\\""'),
+     ((1.0, 2.0), "[1.0, 2.0]"), ([[(0.0, 1.0)]], "[[[0.0, 1.0]]]"), ({"k": 1}, '{"k" = 1}')],
+)  # fmt: skip
+def test_config_toml_literals_read_back(value: object, literal: str) -> None:
+    """Each option value becomes a TOML literal that tomllib reads back as the same value."""
+    assert toml_value(value) == literal
+    assert tomllib.loads(f"x = {literal}")["x"] == json.loads(json.dumps(value))  # tuples read as lists
 
 
 @pytest.mark.parametrize(

@@ -56,8 +56,11 @@ class LearningOptions(Options):
     the point, not about a smoothed surface. Unset, all the noise is the sensor's (the latent variance).
     """
 
-    kernel: ModelKernel = "matern32"
-    optimizer: Optimizer = "lbfgs"
+    kernel: ModelKernel = option(
+        "matern32",
+        doc="covariance: rbf, matern32, matern52 (stationary), or attentive (a learned map of scales)",
+    )
+    optimizer: Optimizer = option("lbfgs", doc="the hyperparameters' optimiser: lbfgs, or adam")
     steps_per_update: int = option(50, 0, 10000, doc="cap on learning steps per update")
     max_learning_s: float | None = option(
         None, 0.0, 86400.0, open_low=True, doc="cap on wall seconds of learning per update (none: no cap)"
@@ -128,7 +131,7 @@ class LearningOptions(Options):
     attentive_input_scale_m: float = option(
         500.0, 0.0, 1.0e6, open_low=True, doc="attentive kernel: metres the network's input is divided by"
     )
-    attentive_base: KernelName = "matern32"
+    attentive_base: KernelName = option("matern32", doc="attentive kernel: the family of its base kernels")
     attentive_ard: bool = option(
         False, doc="attentive kernel: its base lengthscales stretch with a learned lengthscale per axis"
     )
@@ -273,7 +276,9 @@ class MapperOptions(InducingOptions):
     `learning_share` of the update period in wall seconds at the clock's rate.
     """
 
-    model: ModelName = "streaming"
+    model: ModelName = option(
+        "streaming", doc="streaming (the paper's SSGP), or the baselines exact (ExactGP) and svgp (SVGP)"
+    )
     update_period_s: float = option(10.0, 0.0, 3600.0, open_low=True, doc="one batch every update period")
     learning_share: float = option(
         0.5, 0.0, 1.0, open_low=True, doc="share of the update period (wall time) that learning may take"

@@ -20,8 +20,8 @@ class ZenohOptions(Options):
     """
 
     mode: Literal["peer", "client"] = option("peer", doc="peer, or client of a router")
-    listen: list[str] = option(["tcp/127.0.0.1:7447"], doc="endpoints to listen on, tcp/HOST:PORT")  # noqa: RUF009 (option copies a list default per instance)
-    connect: list[str] = option([], doc="endpoints to connect to (a router in client mode)")  # noqa: RUF009
+    listen: list[str] = option(["tcp/127.0.0.1:7447"], doc="endpoints to listen on, tcp/HOST:PORT")
+    connect: list[str] = option([], doc="endpoints to connect to (a router in client mode)")
     key_prefix: str = option("missiond", doc="first part of every key: <prefix>/<vehicle_id>/...")
     config_file: str = option("", doc="a zenoh JSON5 config to start from (mode/listen/connect win)")
     allow_commands: bool = option(False, doc="serve the `cmd` queryable (pause, resume, abort)")

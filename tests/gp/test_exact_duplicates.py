@@ -33,6 +33,7 @@ def dense_reference(
 ) -> tuple[FloatArray, FloatArray]:
     """The posterior by an eigendecomposition in numpy of the same matrix, jitter included."""
     kernel = gp.kernel
+    assert kernel != "attentive"  # the reference is for the stationary shapes
     d_ff = np.sqrt((((x[:, None, :] - x[None, :, :]) / h.lengthscale_m) ** 2).sum(-1))
     d_sf = np.sqrt((((xs[:, None, :] - x[None, :, :]) / h.lengthscale_m) ** 2).sum(-1))
     k_ff, k_sf = (h.outputscale * _shape(kernel, d) for d in (d_ff, d_sf))

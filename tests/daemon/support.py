@@ -151,7 +151,7 @@ async def _watch(bus: ZenohBus, handle: Daemon) -> None:
         handle.statuses.append(json.loads(message.payload))
 
 
-async def eventually(what: str, predicate: Callable[[], bool], timeout_s: float = 60.0) -> None:
+async def eventually(what: str, predicate: Callable[[], bool], timeout_s: float = 120.0) -> None:
     """Wait until `predicate()` holds (a component's state, checked as it changes); fail naming `what`."""
     deadline = time.monotonic() + timeout_s
     while not predicate():

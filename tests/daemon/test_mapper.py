@@ -29,7 +29,7 @@ from missiond.planning import Workspace
 from missiond.ports import free_tcp_port
 from tests.daemon.support import eventually
 
-pytestmark = [pytest.mark.network, pytest.mark.slow]
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(900)]
 
 BOUNDS = (0.0, 0.0, 100.0, 100.0)
 WORKSPACE = Workspace(bounds_m=BOUNDS, obstacles=[], clearance_m=1.0)
@@ -69,6 +69,7 @@ class Rig:
         await eventually(
             f"belief of batch {batch_id}",
             lambda: self.mapper.belief is not None and self.mapper.belief.batch_id >= batch_id,
+            timeout_s=300.0,  # a worker process's start and first update, on a loaded machine
         )
         assert self.mapper.belief is not None
         return self.mapper.belief
@@ -78,7 +79,10 @@ class Rig:
 async def mapping(tmp_path: Path) -> AsyncIterator[Rig]:
     """A running mapper (its worker answered); on exit the mapper is cancelled and its worker stopped."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    config = load_config(None, [f'zenoh.listen=["{endpoint}"]', 'zenoh.mode="peer"'])
+    # Stall detection is not under test: on a loaded machine a restarted worker importing torch can be
+    # silent for longer than the default 30 s, and a second restart would only make the test slower.
+    overrides = [f'zenoh.listen=["{endpoint}"]', 'zenoh.mode="peer"', "mission.worker_timeout_s=600.0"]
+    config = load_config(None, overrides)
     clock = LockstepClock()
     ledger = SampleLedger(Validator(BOUNDS, (-50.0, 50.0), fix_max_age_s=2.0))
     store = MissionStore.open(tmp_path / "state", resume=False)
@@ -89,7 +93,9 @@ async def mapping(tmp_path: Path) -> AsyncIterator[Rig]:
         mapper.on_update = rig.beliefs.append
         task = asyncio.create_task(mapper.run())
         try:
-            await eventually("the worker's first answer", lambda: mapper.ready.is_set() or task.done())
+            await eventually(
+                "the worker's first answer", lambda: mapper.ready.is_set() or task.done(), timeout_s=300.0
+            )
             assert not task.done(), task
             yield rig
         finally:

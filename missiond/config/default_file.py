@@ -11,7 +11,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any
 
 from missiond.config.schema import MissionConfig
 
@@ -31,11 +31,7 @@ def default_toml() -> str:
     for table in dataclasses.fields(MissionConfig):
         section = getattr(config, table.name)
         lines += ["", f"[{table.name}]"]
-        hints = get_type_hints(type(section))
-        for item in dataclasses.fields(section):
-            if item.name not in hints:
-                continue
-            lines.append(_key_line(item, getattr(section, item.name)))
+        lines += [_key_line(item, getattr(section, item.name)) for item in dataclasses.fields(section)]
     return "\n".join(lines) + "\n"
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from missiond.bus.options import ZenohOptions
 from missiond.clock import ClockOptions
+from missiond.config.fleet_options import FleetOptions
 from missiond.config.mission_options import MissionOptions
 from missiond.field.options import FieldOptions
 from missiond.geo.options import FrameOptions
@@ -44,3 +45,4 @@ class MissionConfig:
     sitl: SitlOptions = dataclasses.field(default_factory=SitlOptions)
     vessel: VesselOptions = dataclasses.field(default_factory=VesselOptions)
     logging: LoggingOptions = dataclasses.field(default_factory=LoggingOptions)
+    fleet: FleetOptions = dataclasses.field(default_factory=FleetOptions)

@@ -371,6 +371,22 @@ class Workspace:
             self._components[index] = piece
         return self._components[index]
 
+    def excluding(self, zone: BaseGeometry) -> Workspace:
+        """A copy of this workspace whose free region also leaves out `zone` (another boat's wake).
+
+        For one plan (`missiond.planning.fleet`): this workspace is unchanged. Raises `PlanningError`
+        when nothing free remains.
+        """
+        free = self.free_region.difference(zone)
+        free = free if free.is_valid else shapely.make_valid(free)
+        if free.is_empty or free.area <= 0:
+            raise PlanningError("no free space is left outside the excluded zone")
+        piece = Workspace.__new__(Workspace)
+        piece.__dict__.update(self.__dict__)
+        piece._components = {}
+        piece._set_free(free)
+        return piece
+
     def sample_free(
         self,
         rng: np.random.Generator,

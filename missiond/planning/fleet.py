@@ -1,0 +1,267 @@
+"""Planning among other boats: their routes to come count as samples, and their wakes are kept clear.
+
+A fleet maps one area with one shared map, so a boat that plans alone drives where another boat is
+already going. `FleetPlanner` wraps any planner and, given the other boats' positions and the parts of
+their routes they have not driven yet (`PeerRoute`), changes two things of each plan:
+
+- **The belief** (`RoutesToCome`): the others' routes are samples to come. Their variance reduction is
+  counted before they are measured, by pseudo-inputs every `route_spacing_m` along each route (and on
+  the straight line on to the peer's x*, where its planner is heading), combined with the map's own
+  posterior as a Bayesian committee machine combines two experts on one prior (Tresp 2000):
+  1/var = 1/var_map + 1/var_routes - 1/s, where var_routes is the prior's variance given the
+  pseudo-inputs alone and s the prior variance. The map's `predict` gives no covariances, so the exact
+  conditioning is out of reach; this is its usual stand-in, exact where the two sources see
+  independent places, never raising a variance and never below zero.
+- **The workspace**: every peer's position and route, dilated by `separation_m`, is an obstacle for
+  this plan (a collision-like constraint on every candidate edge, on sampling and on x*). A start
+  already inside such a zone (the peer planned across our route's end after we planned it) gets a disc
+  of `separation_m` cut out of the zone, so the boat can leave it; it is counted (`starts_in_zone`).
+
+The kernel of the pseudo-inputs is the map's: its `hyperparameters` (lengthscale, outputscale, noise)
+and `kernel` name are read by attribute, as `learned_noise_var` does, so planning does not import the GP
+package; a belief without them (the flat prior of the first plan) uses `prior_lengthscale_m`.
+
+Example::
+
+    fleet = FleetPlanner(InformativeRRTStar(ws, RRTStarOptions(seed=0)), CoordinationOptions())
+    peers = [PeerRoute("usv2", position=(50.0, 10.0), waypoints=[(50.0, 10.0), (50.0, 60.0)])]
+    route = fleet.plan_among(peers, start=(5.0, 5.0), belief=gp, budget_m=400.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import LineString, Point
+from shapely.geometry.base import BaseGeometry
+
+from missiond.options import Options, option
+from missiond.planning.entropy import _as_float_array, learned_noise_var, resample_polyline
+from missiond.planning.errors import PlanningError
+from missiond.planning.protocol import Belief, PointLike
+from missiond.planning.route import Route
+from missiond.planning.workspace import QUAD_SEGS, Workspace
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+MAX_PSEUDO_INPUTS = 1500
+"""Pseudo-inputs at most (the spacing is widened to fit): bounds the m x m Cholesky of a plan."""
+
+_JITTER = 1e-8
+
+
+@dataclass(frozen=True)
+class CoordinationOptions(Options):
+    """How a boat plans around the others: the separation it keeps and how their routes are counted."""
+
+    separation_m: float = option(
+        10.0, 0.0, 10000.0, doc="keep this far from the other boats' positions and planned routes"
+    )
+    route_spacing_m: float = option(
+        2.0, 0.0, 1000.0, open_low=True, doc="one sample to come every this far along another boat's route"
+    )
+    count_goal: bool = option(
+        True, doc="count the straight line from another boat's route end on to its x* as route to come"
+    )
+    prior_lengthscale_m: float = option(
+        10.0, 0.0, 100000.0, open_low=True, doc="lengthscale of the routes' samples before the map has one"
+    )
+
+
+@dataclass(frozen=True)
+class PeerRoute:
+    """Another boat: where it is, the route it has not driven yet (from its position), where it heads."""
+
+    vehicle_id: str
+    position: tuple[float, float]
+    waypoints: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    goal: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.waypoints, dtype=np.float64).reshape(-1, 2)
+        object.__setattr__(self, "waypoints", pts)
+        object.__setattr__(self, "position", (float(self.position[0]), float(self.position[1])))
+
+    @property
+    def track(self) -> FloatArray:
+        """The polyline the boat will drive: its position, then its remaining waypoints."""
+        here = np.asarray(self.position, dtype=np.float64).reshape(1, 2)
+        if self.waypoints.shape[0] and np.allclose(self.waypoints[0], here[0]):
+            return self.waypoints.copy()
+        return np.vstack([here, self.waypoints])
+
+    def keep_out(self, separation_m: float) -> BaseGeometry:
+        """The region within `separation_m` of the boat and its route."""
+        track = self.track
+        geom: BaseGeometry = Point(track[0]) if track.shape[0] == 1 else LineString(track)
+        return geom.buffer(separation_m, quad_segs=QUAD_SEGS)
+
+    def samples_to_come(self, spacing_m: float, count_goal: bool) -> FloatArray:
+        """Points every `spacing_m` along the route (and on to the goal, with `count_goal`)."""
+        track = self.track
+        if count_goal and self.goal is not None:
+            track = np.vstack([track, np.asarray(self.goal, dtype=np.float64).reshape(1, 2)])
+        return resample_polyline(track, spacing_m, max_points=MAX_PSEUDO_INPUTS)
+
+
+def stationary_kernel(
+    name: str, lengthscale_m: Sequence[float], outputscale: float
+) -> Callable[[FloatArray, FloatArray], FloatArray]:
+    """k(a, b) on numpy arrays for the map's stationary kernels (RBF for any other, e.g. attentive)."""
+    ls = np.asarray(lengthscale_m, dtype=np.float64).reshape(-1)
+    ls = np.broadcast_to(ls, (2,))
+
+    def kern(a: FloatArray, b: FloatArray) -> FloatArray:
+        d = (a[:, None, :] - b[None, :, :]) / ls
+        r2 = np.einsum("ijk,ijk->ij", d, d)
+        values: FloatArray
+        if name == "matern32":
+            r = math.sqrt(3.0) * np.sqrt(r2)
+            values = (1.0 + r) * np.exp(-r)
+        elif name == "matern52":
+            r = math.sqrt(5.0) * np.sqrt(r2)
+            values = (1.0 + r + r * r / 3.0) * np.exp(-r)
+        else:
+            values = np.exp(-0.5 * r2)
+        return outputscale * values
+
+    return kern
+
+
+class RoutesToCome:
+    """A belief whose variance counts the samples other boats will take (see the module docstring).
+
+    A `missiond.planning.protocol.Belief`: the mean is the map's, the variance is lowered near `inputs`.
+    """
+
+    def __init__(self, belief: Belief, inputs: FloatArray, options: CoordinationOptions) -> None:
+        self.belief = belief
+        self.inputs = np.asarray(inputs, dtype=np.float64).reshape(-1, 2)
+        hyper = getattr(belief, "hyperparameters", None)
+        lengthscale = getattr(hyper, "lengthscale_m", None)
+        signal = getattr(hyper, "signal_variance", None)
+        if lengthscale is None or not isinstance(signal, int | float) or signal <= 0:
+            lengthscale, signal = (options.prior_lengthscale_m,) * 2, 1.0
+        self.prior_variance = float(signal)
+        noise = learned_noise_var(belief)
+        self.noise_var = noise if noise is not None else 0.01 * self.prior_variance
+        self._kernel = stationary_kernel(
+            str(getattr(belief, "kernel", "rbf")), lengthscale, self.prior_variance
+        )
+        gram = self._kernel(self.inputs, self.inputs)
+        gram[np.diag_indices_from(gram)] += self.noise_var + _JITTER * self.prior_variance
+        self._chol = np.linalg.cholesky(gram)
+
+    @property
+    def hyperparameters(self) -> Any:
+        """The map's hyperparameters (the RIG-tree reads the learned noise from them)."""
+        return getattr(self.belief, "hyperparameters", None)
+
+    def routes_variance(self, xs: FloatArray) -> FloatArray:
+        """The variance at `xs` given the pseudo-inputs alone: s - k(x,Z) (K + sigma^2 I)^-1 k(Z,x)."""
+        import scipy.linalg
+
+        cross = self._kernel(self.inputs, xs)
+        half = scipy.linalg.solve_triangular(self._chol, cross, lower=True)
+        explained: FloatArray = np.einsum("ij,ij->j", half, half)
+        return np.maximum(self.prior_variance - explained, self.noise_var)
+
+    def predict(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The map's mean; its variance combined with the routes' (a committee of two experts)."""
+        points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+        mean, var = self.belief.predict(points)
+        var_map = np.maximum(_as_float_array(var).reshape(-1), 1e-300)
+        precision = 1.0 / var_map + 1.0 / self.routes_variance(points) - 1.0 / self.prior_variance
+        return _as_float_array(mean).reshape(-1), 1.0 / np.maximum(precision, 1.0 / var_map)
+
+
+class _WorkspacePlanner(Protocol):
+    """A planner that plans in its `workspace` attribute (every planner of this package)."""
+
+    workspace: Workspace
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route: ...
+
+    def reset(self) -> None: ...
+
+
+class FleetPlanner:
+    """`inner`, planning around other boats: see the module docstring.
+
+    A `missiond.planning.protocol.Planner`: `plan` plans among the peers last given to `set_peers`
+    (none: exactly `inner`'s plan); `plan_among(peers, ...)` sets them and plans.
+    """
+
+    def __init__(self, inner: _WorkspacePlanner, options: CoordinationOptions | None = None) -> None:
+        self.inner = inner
+        self.workspace = inner.workspace
+        self.options = options or CoordinationOptions()
+        self.peers: tuple[PeerRoute, ...] = ()
+        self.starts_in_zone = 0
+        """Plans whose start lay within `separation_m` of a peer (a disc was cut out to leave)."""
+
+    def reset(self) -> None:
+        """Reset the inner planner (the peers are kept: they are the world, not the planner's state)."""
+        self.inner.reset()
+
+    def set_peers(self, peers: Sequence[PeerRoute]) -> None:
+        """The other boats the next plans are made around."""
+        self.peers = tuple(peers)
+
+    def plan_among(
+        self, peers: Sequence[PeerRoute], start: PointLike, belief: Belief, budget_m: float
+    ) -> Route:
+        """`set_peers(peers)`, then `plan(start, belief, budget_m)`."""
+        self.set_peers(peers)
+        return self.plan(start, belief, budget_m)
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route:
+        """The inner planner's route on the routes-to-come belief, in the workspace less the peers' zones."""
+        if not self.peers:
+            return self.inner.plan(start, belief, budget_m)
+        root = self.workspace.check_start(start)
+        workspace = self._workspace_around(root)
+        inputs = np.vstack(
+            [p.samples_to_come(self.options.route_spacing_m, self.options.count_goal) for p in self.peers]
+        )
+        if inputs.shape[0] > MAX_PSEUDO_INPUTS:  # widen the spacing evenly rather than drop a route
+            inputs = inputs[np.linspace(0, inputs.shape[0] - 1, MAX_PSEUDO_INPUTS).astype(int)]
+        counted = RoutesToCome(belief, inputs, self.options)
+        self.inner.workspace = workspace
+        try:
+            return self.inner.plan(root, counted, budget_m)
+        finally:
+            self.inner.workspace = self.workspace
+
+    def _workspace_around(self, root: FloatArray) -> Workspace:
+        """The workspace less every peer's zone; a zone holding the root loses a disc around it."""
+        separation = self.options.separation_m
+        if separation <= 0.0:
+            return self.workspace
+        zone = shapely.union_all([p.keep_out(separation) for p in self.peers])
+        if zone.covers(Point(root)):
+            self.starts_in_zone += 1
+            zone = zone.difference(Point(root).buffer(separation, quad_segs=QUAD_SEGS))
+        try:
+            return self.workspace.excluding(zone)
+        except PlanningError as exc:  # the peers' zones cover all the water: plan as if alone
+            logger.warning("the other boats' zones leave no free space (%s); planning without them", exc)
+            return self.workspace
+
+
+def min_separation_m(route: FloatArray, peer: PeerRoute) -> float:
+    """The least distance between a route (polyline) and a peer's position and route, metres."""
+    pts = np.asarray(route, dtype=np.float64).reshape(-1, 2)
+    mine: BaseGeometry = Point(pts[0]) if pts.shape[0] == 1 else LineString(pts)
+    track = peer.track
+    theirs: BaseGeometry = Point(track[0]) if track.shape[0] == 1 else LineString(track)
+    return float(mine.distance(theirs))

@@ -1,0 +1,99 @@
+"""Planning among other boats: their routes to come lower the variance, their wakes are kept clear."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from missiond.planning import InformativeRRTStar, RRTStarOptions, Workspace
+from missiond.planning.fleet import (
+    CoordinationOptions,
+    FleetPlanner,
+    PeerRoute,
+    RoutesToCome,
+    min_separation_m,
+)
+from tests.planning.beliefs import BumpBelief, ConstantBelief
+
+
+@dataclass(frozen=True)
+class _Hyper:
+    lengthscale_m: tuple[float, float] = (12.0, 12.0)
+    signal_variance: float = 1.0
+    noise_sd: float = 0.05
+
+
+class _KnownBelief:
+    """A map that knows nothing yet (unit variance everywhere) but has learned its kernel."""
+
+    hyperparameters = _Hyper()
+    kernel = "matern32"
+
+    def predict(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        n = np.asarray(xs).reshape(-1, 2).shape[0]
+        return np.zeros(n), np.ones(n)
+
+
+WEST = PeerRoute("usv2", position=(25.0, 5.0), waypoints=np.array([[25.0, 5.0], [25.0, 95.0]]))
+
+
+def _planner(seed: int) -> InformativeRRTStar:
+    ws = Workspace(bounds_m=(0, 0, 100, 100), clearance_m=1.0)
+    options = RRTStarOptions(n_max=300, decision_radius_m=30.0, completion="x_star", seed=seed)
+    return InformativeRRTStar(ws, options)
+
+
+def test_routes_to_come_lower_the_variance_near_the_route_only() -> None:
+    """On the other boat's route the variance falls to about the noise; far from it, it is the map's."""
+    belief = RoutesToCome(_KnownBelief(), WEST.samples_to_come(2.0, False), CoordinationOptions())
+    _, var = belief.predict(np.array([[25.0, 50.0], [30.0, 50.0], [90.0, 50.0]]))
+    assert var[0] < 0.05
+    assert var[0] < var[1] < var[2]
+    assert var[2] == pytest.approx(1.0, abs=1e-3)
+    _, everywhere = belief.predict(np.random.default_rng(0).uniform(0, 100, (500, 2)))
+    assert np.all(everywhere <= 1.0 + 1e-12)
+    assert np.all(everywhere > 0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_boat_in_the_west_sends_the_route_east(seed: int) -> None:
+    """With another boat's route through the west half, the planned route and its x* go east."""
+    fleet = FleetPlanner(_planner(seed), CoordinationOptions(separation_m=10.0))
+    route = fleet.plan_among([WEST], (50.0, 5.0), _KnownBelief(), 400.0)
+    assert not route.is_empty
+    assert route.info.x_star is not None
+    assert route.info.x_star[0] > 50.0
+    assert route.waypoints[-1][0] > 50.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_no_edge_comes_within_the_separation(seed: int) -> None:
+    """Every edge of the route keeps `separation_m` from the other boat's position and route."""
+    peer = PeerRoute("usv2", (50.0, 40.0), np.array([[50.0, 40.0], [20.0, 40.0], [20.0, 90.0]]))
+    fleet = FleetPlanner(_planner(seed), CoordinationOptions(separation_m=12.0))
+    pull = BumpBelief((35.0, 42.0), width_m=8.0)  # the unknown place lies on the other boat's route
+    route = fleet.plan_among([peer], (30.0, 20.0), pull, 400.0)
+    assert not route.is_empty
+    assert min_separation_m(route.waypoints, peer) >= 12.0 - 1e-6
+    alone = _planner(seed).plan((30.0, 20.0), pull, 400.0)
+    assert min_separation_m(alone.waypoints, peer) < 12.0  # the constraint is what kept it away
+
+
+def test_a_start_inside_a_zone_is_left_and_counted() -> None:
+    """A start within the separation of another route still plans (a way out is cut) and is counted."""
+    fleet = FleetPlanner(_planner(0), CoordinationOptions(separation_m=10.0))
+    route = fleet.plan_among([WEST], (30.0, 50.0), ConstantBelief(1.0), 400.0)
+    assert not route.is_empty
+    assert fleet.starts_in_zone == 1
+
+
+def test_without_peers_the_plan_is_the_inner_planners() -> None:
+    """No other boat: the fleet planner's route is the plain planner's, waypoint for waypoint."""
+    fleet = FleetPlanner(_planner(3))
+    alone = _planner(3).plan((50.0, 5.0), ConstantBelief(1.0), 400.0)
+    together = fleet.plan((50.0, 5.0), ConstantBelief(1.0), 400.0)
+    np.testing.assert_array_equal(alone.waypoints, together.waypoints)
+    assert fleet.workspace is fleet.inner.workspace

@@ -14,7 +14,8 @@ package must be placed here, or this test says it is missing):
 - `field`: the mapped fields; a raster is placed in a `geo` frame.
 - the domain packages, independent of each other: `planning` (over a field's workspace), `gp`, `bus`
   (zenoh; its client writes `geo` map files), `vehicle` (MAVLink; the virtual sensor samples a field),
-  `sitl` (the simulated boat). Each declares its own options table.
+  `sitl` (the simulated boat), `recording` (MCAP and the live Foxglove view, from plain numbers). Each
+  declares its own options table.
 - `config`: composes every package's table into one `MissionConfig`, so it lies above all of them and
   below whoever reads a config.
 - `mission`: the daemon, wiring the domain packages from a config.
@@ -56,7 +57,7 @@ LAYERS = (
     _layer("launcher", "launcher"),
     _layer("geo", "geo"),
     _layer("field", "field"),
-    _layer("domain", "planning", "gp", "bus", "vehicle", "sitl"),
+    _layer("domain", "planning", "gp", "bus", "vehicle", "sitl", "recording"),
     _layer("config", "config"),
     _layer("mission", "mission"),
     _layer("bench", "bench"),

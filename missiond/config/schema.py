@@ -21,6 +21,7 @@ from missiond.gp.options import MapperOptions
 from missiond.logs import LoggingOptions
 from missiond.planning.planner_options import PlannerOptions
 from missiond.planning.workspace_options import WorkspaceOptions
+from missiond.recording.options import RecordingOptions, ViewerOptions
 from missiond.sitl.options import SitlOptions, VesselOptions
 from missiond.vehicle.options import GcsOptions, GuidanceOptions, LinkOptions
 from missiond.vehicle.sensor_options import SensorOptions
@@ -45,4 +46,6 @@ class MissionConfig:
     sitl: SitlOptions = dataclasses.field(default_factory=SitlOptions)
     vessel: VesselOptions = dataclasses.field(default_factory=VesselOptions)
     logging: LoggingOptions = dataclasses.field(default_factory=LoggingOptions)
+    recording: RecordingOptions = dataclasses.field(default_factory=RecordingOptions)
+    viewer: ViewerOptions = dataclasses.field(default_factory=ViewerOptions)
     fleet: FleetOptions = dataclasses.field(default_factory=FleetOptions)

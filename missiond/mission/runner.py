@@ -40,10 +40,11 @@ from missiond.mission.mapquery import MapServer
 from missiond.mission.operator import command_desk, obey_gcs
 from missiond.mission.outputs import Outputs
 from missiond.mission.planner_process import ProcessPlanner
+from missiond.mission.recorder_task import MissionRecorder
 from missiond.mission.replanner import Replanner
 from missiond.mission.reporter import Reporter
 from missiond.mission.resume import open_record
-from missiond.mission.samples import SampleLedger, Validator
+from missiond.mission.samples import Sample, SampleLedger, Validator
 from missiond.mission.sitl_process import SitlProcess
 from missiond.mission.status import MissionStatus
 from missiond.mission.status_aggregator import MissionTime, StatusAggregator
@@ -125,10 +126,21 @@ class MissionRunner:
         )
         self.aggregator.recorder = self.outputs
         self.bus: ZenohBus | None = None
+        self.recording = MissionRecorder(  # mission.mcap and the live view; entered first, closed last
+            config,
+            self.frame,
+            self.workspace,
+            self.status,
+            self.clock,
+            self.time,
+            epoch_s=self.outputs.epoch_s,
+            resume=resume,
+        )
 
     async def startup(self, stack: AsyncExitStack) -> MissionParts:
         """Enter the components in order (the stack closes them in reverse); the worker starts early."""
         config, clock = self.config, self.clock
+        await stack.enter_async_context(self.recording)
         sitl, link = await connect_boat(stack, config, self.workspace, self.field, clock)
         bus = self.bus = await stack.enter_async_context(ZenohBus(config.zenoh))
         gcs = await stack.enter_async_context(GcsLink(link, config.gcs, clock))
@@ -183,6 +195,7 @@ class MissionRunner:
             "replanner": parts.replanner.run(),
             "reporter": parts.reporter.run(parts.link),
             "gcs": obey_gcs(parts.gcs, parts.follower, parts.desk),
+            "recording": self.recording.run(parts.link),
         }
 
     async def begin(self, parts: MissionParts) -> None:
@@ -225,12 +238,17 @@ class MissionRunner:
             queue_size=self.config.mission.sensor_queue_size,
             commit=mapper.flush,
             commit_period_s=self.config.mission.commit_period_s,
-            on_sample=self.outputs.sample,
+            on_sample=self._on_sample,
         )
+
+    def _on_sample(self, sample: Sample) -> None:
+        self.outputs.sample(sample)
+        self.recording.sample(sample)
 
     def _on_update(self, belief: Belief, report: GcsReport, reporter: Reporter) -> None:
         self._figures(report)
         reporter.prerender(belief)
+        self.recording.posterior(belief)
 
     def _figures(self, report: GcsReport) -> None:
         s = self.status
@@ -247,6 +265,7 @@ class MissionRunner:
             "expected_information": route.info.expected_information,
         }
         reporter.publish_path(whole.tolist(), info)
+        self.recording.route(route, whole)
         self._event("replanned", f"{route.length_m:.0f} m")
         self.store.add_plan(self.time.now_s(), route.waypoints.tolist(), info)
         self.outputs.planned(self.clock.now_s(), route.waypoints, info)
@@ -256,3 +275,4 @@ class MissionRunner:
         if self.bus is not None:
             self.bus.put_json(self.keys.events, {"t_s": t_s, "event": event, "detail": detail})
         self.store.add_event(t_s, event, detail)
+        self.recording.event(event, detail)

@@ -66,6 +66,8 @@ class MissionStatus:
     link: dict[str, int] = field(default_factory=dict)
     follower: str = "idle"
     resumed: bool = False
+    recording: dict[str, Any] = field(default_factory=dict)
+    """`mission.mcap` and the live view: messages written by topic, dropped, skipped, bytes, viewer."""
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
     reason: str = ""

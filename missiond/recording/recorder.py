@@ -1,0 +1,174 @@
+"""The recorder: a bounded queue in front of one thread that encodes messages and writes the sinks.
+
+The mission's event loop only queues small jobs (a closure over the data it already has); the thread
+runs them: predicting a posterior on the map grid, encoding every message, writing the file and the
+live view. When the thread falls behind, the oldest job is dropped and counted: the mission never
+waits for its recording. Counters are read by the loop for the status (`figures()`).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter, deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from missiond.recording.channels import TOPICS, Header
+from missiond.recording.mcap_writer import McapFile
+from missiond.recording.options import RecordingOptions, ViewerOptions
+from missiond.recording.viewer import LiveView
+
+logger = logging.getLogger(__name__)
+
+Message = tuple[str, bytes, int]
+"""(topic, encoded payload, log time in ns since the Unix epoch)."""
+Job = Callable[[], list[Message]]
+"""Work for the recorder thread: the messages of one piece of the mission's data."""
+
+TICK_S = 0.05
+"""How often the idle thread looks at its flush deadline and at newly subscribed viewers."""
+CLOSE_TIMEOUT_S = 10.0
+"""Wall seconds the queue may take to drain at the end of the mission."""
+
+
+class Recorder:
+    """Queues jobs from the loop (`offer`), runs them in a thread into the MCAP file and the live view."""
+
+    def __init__(
+        self,
+        recording: RecordingOptions,
+        viewer: ViewerOptions,
+        path: Path | None,
+        header: Header,
+    ) -> None:
+        self.queue_size = recording.queue_size
+        self.offered: Counter[str] = Counter(dict.fromkeys(TOPICS, 0))
+        self.dropped = 0
+        self.errors = 0
+        self.queue_max = 0
+        self.problems: list[str] = []
+        """Why a sink could not start (the mission goes on without it)."""
+        self._jobs: deque[tuple[str, Job]] = deque()
+        self._wake = threading.Condition()
+        self._stopping = False
+        self.file = self._open_file(recording, path, header)
+        self.view = self._open_view(viewer, header.channel_metadata)
+        self._thread = threading.Thread(target=self._run, name="missiond-recorder", daemon=True)
+        self._thread.start()
+
+    def _open_file(self, options: RecordingOptions, path: Path | None, header: Header) -> McapFile | None:
+        if path is None:
+            return None
+        try:
+            return McapFile(path, options, header)
+        except (OSError, RuntimeError, ValueError) as exc:  # a full disk or a bad path: record nothing
+            self.problems.append(f"recording: {path}: {exc}")
+            logger.error("no recording: %s: %s", path, exc)
+            return None
+
+    def _open_view(
+        self, options: ViewerOptions, channel_metadata: dict[str, dict[str, str]]
+    ) -> LiveView | None:
+        if not options.enabled:
+            return None
+        try:
+            return LiveView(options, channel_metadata, self.wake)
+        except (OSError, RuntimeError, ValueError) as exc:  # the port is taken: the mission goes on
+            self.problems.append(f"viewer: {options.host}:{options.port}: {exc}")
+            logger.error("no live view on %s:%d: %s", options.host, options.port, exc)
+            return None
+
+    # -- the loop's side ---------------------------------------------------------------------------
+
+    def offer(self, topic: str, job: Job) -> None:
+        """Queue a job (its main topic names it in the counters); the oldest is dropped when full."""
+        with self._wake:
+            if self._stopping:
+                return
+            if len(self._jobs) >= self.queue_size:
+                self._jobs.popleft()
+                self.dropped += 1
+            self._jobs.append((topic, job))
+            self.offered[topic] += 1
+            self.queue_max = max(self.queue_max, len(self._jobs))
+            self._wake.notify()
+
+    def wake(self) -> None:
+        """Let the thread look at its sinks now (a viewer has just subscribed)."""
+        with self._wake:
+            self._wake.notify()
+
+    def figures(self) -> dict[str, Any]:
+        """What the status says about the recording."""
+        file, view = self.file, self.view
+        return {
+            "file": file.path.name if file is not None else "",
+            "bytes": file.size_bytes if file is not None else 0,
+            "closed": file.closed if file is not None else True,
+            "messages": dict(file.written) if file is not None else {},
+            "offered": dict(self.offered),
+            "dropped": self.dropped,
+            "skipped": file.skipped if file is not None else 0,
+            "errors": self.errors,
+            "queue_max": self.queue_max,
+            "viewer": view.address if view is not None else "",
+            "viewer_subscriptions": view.subscriptions() if view is not None else 0,
+            "problems": list(self.problems),
+        }
+
+    def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> None:
+        """Run what is queued (bounded), then close the file (its summary) and stop the server."""
+        with self._wake:
+            self._stopping = True
+            self._wake.notify()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            logger.warning(
+                "recorder: the queue did not drain in %.0f s; the file keeps its chunks", timeout_s
+            )
+
+    # -- the thread --------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while (item := self._next()) is not None:
+                topic, job = item
+                if job is not None:
+                    self._write(topic, job)
+                self._tick()
+        finally:
+            if self.file is not None:
+                self.file.close()
+            if self.view is not None:
+                self.view.close()
+
+    def _next(self) -> tuple[str, Job | None] | None:
+        """The oldest job; (topic, None) after an idle tick; None when stopped and drained."""
+        with self._wake:
+            if not self._jobs and not self._stopping:
+                self._wake.wait(TICK_S)
+            if self._jobs:
+                return self._jobs.popleft()
+            return None if self._stopping else ("", None)
+
+    def _write(self, topic: str, job: Job) -> None:
+        try:
+            messages = job()
+        except Exception as exc:  # bad data is counted, never the recorder's end
+            self.errors += 1
+            if self.errors <= 3 or self.errors % 100 == 0:
+                logger.warning("recorder: a %s message not recorded (%d so far): %s", topic, self.errors, exc)
+            return
+        for name, payload, t_ns in messages:
+            if self.file is not None:
+                self.file.write(name, payload, t_ns)
+            if self.view is not None:
+                self.view.write(name, payload, t_ns)
+
+    def _tick(self) -> None:
+        if self.file is not None:
+            self.file.tick()
+        if self.view is not None:
+            self.view.tick()

@@ -1,4 +1,4 @@
-"""The `missiond` command: `run`, `check`, `sitl`, `map`, `status`, `bench`.
+"""The `missiond` command: `run`, `check`, `sitl`, `map`, `status`, `router`, `bench`.
 
 Configuration errors print one line naming the key and exit 2, never a traceback. A state directory
 holding an unfinished mission (without `--resume`) is refused the same way. A client (`status`, `map`)
@@ -91,6 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
     fetch.add_argument("--layer", default="all", choices=["mean", "var", "entropy", "all"])
     fetch.add_argument("--out", type=Path, required=True, help="FILE.npz, .json, .png, .tif or .nc")
     fetch.set_defaults(handler=cmd_map)
+
+    router = commands.add_parser("router", parents=[common], help="run a zenoh router for a fleet (loopback)")
+    router.add_argument(
+        "--listen", action="append", default=None, metavar="tcp/HOST:PORT", help="default tcp/127.0.0.1:7447"
+    )
+    router.add_argument("--config-file", default="", metavar="JSON5", help="a zenoh config to start from")
+    router.set_defaults(handler=cmd_router)
 
     bench = commands.add_parser("bench", parents=[common], help="reproduce the paper's tables")
     bench_command.add_arguments(bench)
@@ -205,6 +212,14 @@ def cmd_map(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     print(f"missiond map: wrote {args.out}")
     return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """Run a zenoh router (router mode, no multicast scouting) until interrupted."""
+    configure_logging(args.log_level or "INFO", args.log_format or "text")
+    from missiond.bus.router import DEFAULT_LISTEN, serve
+
+    return serve(args.listen or [DEFAULT_LISTEN], args.config_file)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

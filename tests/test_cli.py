@@ -27,7 +27,7 @@ def test_cli_version() -> None:
     assert __version__ in result.stdout
 
 
-@pytest.mark.parametrize("command", ["run", "sitl", "map", "status", "bench"])
+@pytest.mark.parametrize("command", ["run", "sitl", "map", "status", "router", "bench"])
 def test_cli_every_subcommand_has_help(command: str) -> None:
     """Each subcommand answers --help."""
     result = _missiond(command, "--help")

@@ -1,12 +1,21 @@
-"""Load a mission configuration: defaults < TOML file < `MISSIOND_*` environment < `--set KEY=VALUE`."""
+"""Load a mission configuration: defaults < TOML file < `MISSIOND_*` environment < `--set KEY=VALUE`.
+
+Secrets (`SECRET_KEYS`: the GCS signing key) are the exception to "the environment is just another
+layer": a child process inherits its parent's environment, and anyone who may read /proc/PID/environ
+of any child would read the key. So once the process's own config is loaded, the variables that set a
+secret are removed from it (`scrub_secrets`), and the key may come from a file instead
+(`gcs.signing_key_file`, readable by its owner only), never passing through the environment at all.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
+import re
+import stat
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, MutableMapping
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +24,8 @@ from missiond.config.schema import MissionConfig
 from missiond.config.validate import build
 
 ENV_PREFIX = "MISSIOND_"
+SECRET_KEYS = ("gcs.signing_key_hex",)
+"""Keys whose value must not outlive the load in the environment (children inherit it)."""
 
 
 def load_config(
@@ -30,7 +41,56 @@ def load_config(
     for item in overrides:
         key, text = split_assignment(item)
         set_key(data, key, parse_value(text))
-    return build(MissionConfig, data)
+    config = with_key_file(build(MissionConfig, data))
+    if environ is None:  # this process's own environment: what its children would inherit
+        scrub_secrets(os.environ)
+    return config
+
+
+def scrub_secrets(environ: MutableMapping[str, str]) -> list[str]:
+    """Remove the `MISSIOND_*` variables that set a secret (`SECRET_KEYS`); the names removed.
+
+    On `os.environ` this unsets them in the C environment too, the one `spawn` and `exec` hand on.
+    """
+    names = [name for name in environ if _env_key(name) in SECRET_KEYS]
+    for name in names:
+        del environ[name]
+    return names
+
+
+def with_key_file(config: MissionConfig) -> MissionConfig:
+    """`config` with `gcs.signing_key_hex` read from `gcs.signing_key_file`, when one is given.
+
+    The file holds 64 hex digits (surrounding whitespace is ignored) and must not be readable or
+    writable by the group or others (mode 0600 or 0400): a key others can read signs nothing.
+    """
+    gcs = config.gcs
+    if not gcs.signing_key_file:
+        return config
+    key = "gcs.signing_key_file"
+    if gcs.signing_key_hex:
+        raise ConfigError(key, "the key is given twice: set gcs.signing_key_hex or the file, not both")
+    path = Path(gcs.signing_key_file)
+    try:
+        mode = path.stat().st_mode
+        if not stat.S_ISREG(mode):
+            raise ConfigError(key, f"{path} is not a regular file")
+        if mode & 0o077:
+            raise ConfigError(key, f"{path} is mode {stat.S_IMODE(mode):04o}: others may read it (chmod 600)")
+        text = path.read_text(encoding="ascii").strip()
+    except FileNotFoundError:
+        raise ConfigError(key, f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(key, f"{path}: cannot read it: {exc}") from None
+    if not re.fullmatch(r"[0-9A-Fa-f]{64}", text):
+        raise ConfigError(key, f"{path} must hold 64 hex digits (a 32-byte MAVLink 2 signing key)")
+    return dataclasses.replace(config, gcs=dataclasses.replace(gcs, signing_key_hex=text))
+
+
+def _env_key(name: str) -> str | None:
+    if not (name.upper().startswith(ENV_PREFIX) and "__" in name):
+        return None
+    return name[len(ENV_PREFIX) :].lower().replace("__", ".")
 
 
 def read_toml(path: Path) -> dict[str, Any]:

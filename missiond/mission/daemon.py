@@ -9,8 +9,11 @@
 - `shutdown()` is numbered, bounded steps: no new plan, HOLD, no new samples and the last update, the
   status, then the loops cancelled (it runs inside the TaskGroup: the mapper learns while it waits).
 - The signal handlers only set `should_exit` (a second signal sets `force_exit`: HOLD and exit now).
-  They stay installed until the final save is written (a SIGTERM during it must not kill it), and the
-  handlers found at the start are restored on the way out.
+  They stay installed until the final save is written; a signal during the save is logged and changes
+  nothing (the save is atomic file by file and bounded by `SAVE_TIMEOUT_S`, and a forced exit halfway
+  through it would leave the mission `running` with every sample learned). On the way out the handlers
+  found at the start are restored, except those that would kill the process or raise in asyncio's
+  teardown: a signal after the save must not turn an exit 0 into a death by signal.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import asyncio
 import logging
 import os
 import signal
+import sys
 import time
 from collections.abc import Callable
 from contextlib import AsyncExitStack
@@ -50,6 +54,9 @@ resumable; `--resume` learns them (a systemd unit restarting on failure with `--
 WORKER_READY_TIMEOUT_S = 60.0
 """Wall seconds to wait for the GP worker before the boat starts (it imports torch, on a busy machine)."""
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SAVE_TIMEOUT_S = 60.0
+"""Wall seconds the model, map and survey files may take at the end; past it they are skipped (each is
+replaced atomically, so what is there stays whole) and `status.json` and the record are written anyway."""
 
 Handler = Callable[[int, FrameType | None], Any] | int | None
 
@@ -74,8 +81,26 @@ class SignalCatcher:
         loop = asyncio.get_running_loop()
         for signum, previous in self._previous.items():
             loop.remove_signal_handler(signum)
-            signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            signal.signal(signum, _after_exit if _would_kill(previous) else previous)
         self._previous.clear()
+
+
+def _would_kill(handler: Handler) -> bool:
+    """A handler that would undo a clean exit in the teardown.
+
+    The default action ends the process; asyncio.run's own SIGINT handler raises KeyboardInterrupt once
+    its main task is done.
+    """
+    if handler in (None, signal.SIG_DFL):
+        return True
+    return isinstance(getattr(handler, "__self__", None), asyncio.Runner)
+
+
+def _after_exit(signum: int, frame: FrameType | None) -> None:
+    """A signal while the process exits (the mission is saved): said, and ignored."""
+    del frame
+    # os.write, not logging: a handler may run while the main thread holds the logging lock.
+    os.write(sys.stderr.fileno(), f"missiond: signal {signum} after the final save: exiting\n".encode())
 
 
 class Daemon:
@@ -99,6 +124,8 @@ class Daemon:
         )
         self._signals = 0
         self._forced: asyncio.Task[None] | None = None
+        self.saving = False
+        """The final save has begun: signals no longer change anything (it is bounded and atomic)."""
 
     async def run(self) -> int:
         """The whole mission; 0 done or stopped by a signal, 1 failed, 3 a backlog left."""
@@ -110,6 +137,7 @@ class Daemon:
             except* Exception as group:  # a fault, or a component that crashed inside the TaskGroup
                 self._fail(group.exceptions[0])
             finally:
+                self.saving = True
                 await self.save()
             print(summary(self.status, self.wiring.state_dir), flush=True)
         return code
@@ -182,19 +210,34 @@ class Daemon:
             tasks[name].cancel()
 
     async def save(self) -> None:
-        """Map, model state and status in the state dir, whatever the outcome; the mission's final record."""
+        """Map, model state and status in the state dir, whatever the outcome; the mission's final record.
+
+        `status.json` is one snapshot: the aggregator refreshes every counter right before it is written,
+        with nothing awaited in between (the counters all change on this loop's thread).
+        """
         wiring = self.wiring
-        wiring.aggregator.refresh()
+        wiring.aggregator.refresh()  # the figures the survey files' attributes carry
         belief = self.parts.mapper.belief if self.parts is not None else None
-        await wiring.outputs.save(belief, self.status)
+        await wiring.outputs.save(
+            belief, self.status, refresh=wiring.aggregator.refresh, bound_s=SAVE_TIMEOUT_S
+        )
+        logger.info("final save: record")
         close_record(wiring.store, self.status)
         logger.info("map and GP state saved in %s", wiring.state_dir)
 
     # -- signals -----------------------------------------------------------------------------------
 
     def handle_signal(self) -> None:
-        """The first signal asks for the orderly end; the second for HOLD and an exit now."""
+        """The first signal asks for the orderly end; the second for HOLD and an exit now.
+
+        During the final save a signal changes nothing: the save is bounded, and a forced exit now would
+        lose the files it is writing.
+        """
         self._signals += 1
+        if self.saving:
+            logger.info("signal during the final save: finishing it first (at most %.0f s)", SAVE_TIMEOUT_S)
+            self.should_exit.set()  # the outcome is already decided: this only says we were asked
+            return
         if self._signals == 1:
             logger.info("signal received: finishing the mission (a second signal stops at once)")
             self.should_exit.set()
@@ -217,6 +260,7 @@ class Daemon:
                 parts.sitl.kill()
         self.status.phase = "failed"
         self.status.reason = "stopped by a second signal"
+        self.wiring.aggregator.refresh()  # one snapshot: every counter read now, none left from before
         self.wiring.outputs.write_status(self.status)
         os._exit(FORCED_EXIT_CODE)
 

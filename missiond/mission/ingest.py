@@ -8,7 +8,13 @@ A `sensor` payload is JSON `{"t_s", "value", "x_m", "y_m"}` (or `lat_deg`/`lon_d
 with an optional `"source"` naming the driver (timestamps are checked per source). `t_s` is the time the
 reading was taken in Unix seconds (UTC), the clock an external driver has; a reading older than
 `fix_max_age_s` (wall seconds) is stale. Anything else is rejected by reason: `oversized payload`,
-`malformed payload`, and the ledger's own reasons.
+`malformed payload`, `too many sources`, and the ledger's own reasons.
+
+Every name a sender makes up would otherwise be a row of the status (`samples_by_source`) and of the
+ledger's per-source clocks for as long as the daemon runs: the first `max_sources` names are taken
+(`sensor.max_sources`), and a reading that names one more is rejected as `too many sources`. Likewise
+the MAVLink sensors ignored are counted by name for the first `MAX_IGNORED_NAMES` names, the rest
+together under `OTHER_SENSORS`.
 """
 
 from __future__ import annotations
@@ -31,6 +37,12 @@ from missiond.vehicle.link import MavlinkLink
 logger = logging.getLogger(__name__)
 
 _SOURCE_CHARS = 32
+DEFAULT_MAX_SOURCES = 16
+"""`sensor.max_sources`' default: distinct `source` names taken from the zenoh `sensor` key."""
+TOO_MANY_SOURCES = "too many sources"
+MAX_IGNORED_NAMES = 16
+"""Ignored MAVLink sensor names counted one by one; the rest are counted together."""
+OTHER_SENSORS = "other sensors (more names)"
 
 
 class PayloadError(MissiondError, ValueError):
@@ -102,6 +114,7 @@ class Ingest:
         commit: Callable[[], Any],
         commit_period_s: float,
         on_sample: Callable[[Sample], Any] | None = None,
+        max_sources: int = DEFAULT_MAX_SOURCES,
     ) -> None:
         self.ledger = ledger
         self.clock = clock
@@ -114,6 +127,9 @@ class Ingest:
         self.commit = commit
         self.commit_period_s = commit_period_s
         self.on_sample = on_sample  # e.g. the survey's raw sample log, written as samples arrive
+        self.max_sources = max_sources
+        self.sources: set[str] = set()
+        """The zenoh sources taken so far (at most `max_sources`; never forgotten, so never rotated)."""
         self.ignored: dict[str, int] = {}
 
     async def run(self, link: MavlinkLink | None) -> None:
@@ -129,8 +145,7 @@ class Ingest:
         depth = self.sensor_name == "depth"
         async for reading in link.sensor_readings():
             if reading.name != self.sensor_name:
-                key = f"other sensor {reading.name!r}"[:64]
-                self.ignored[key] = self.ignored.get(key, 0) + 1
+                self._ignore(f"other sensor {reading.name!r}"[:64])
                 continue
             fix = link.last_fix
             age_s = max(0.0, reading.time_s - fix.time_s) if fix is not None else math.inf
@@ -149,7 +164,24 @@ class Ingest:
         except PayloadError as exc:
             self.ledger.reject(exc.reason)
             return exc.reason
+        if not self._admit(reading.source):
+            self.ledger.reject(TOO_MANY_SOURCES)
+            return TOO_MANY_SOURCES
         return self._accept(self.ledger.offer(reading))
+
+    def _admit(self, source: str) -> bool:
+        """A known source, or a new one while there is room for it."""
+        if source in self.sources:
+            return True
+        if len(self.sources) >= self.max_sources:
+            return False
+        self.sources.add(source)
+        return True
+
+    def _ignore(self, key: str) -> None:
+        if key not in self.ignored and len(self.ignored) >= MAX_IGNORED_NAMES:
+            key = OTHER_SENSORS
+        self.ignored[key] = self.ignored.get(key, 0) + 1
 
     def _accept(self, result: Sample | str) -> Sample | str:
         if isinstance(result, Sample):

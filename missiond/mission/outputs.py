@@ -1,9 +1,13 @@
 """What a mission leaves in its state dir, and the summary it prints.
 
 While it runs: every accepted sample into `samples.csv`, the boat's track and the planned routes (for
-`track.geojson`), through the `SurveyRecorder`. At the end, whatever the outcome: `gp-state.bin` and
-`map.npz` (the newest belief), `map.tif`, `map.nc` and `track.geojson` (a failure to write them is
-logged, never fatal), the RMSE against the simulated field, and `status.json`, written atomically.
+`track.geojson`), through the `SurveyRecorder`. At the end, whatever the outcome, in phases
+(`SAVE_PHASES`, each logged as `final save: <phase>` when it begins): `gp-state.bin` and `map.npz` (the
+newest belief), the survey files (`samples.csv` closed, `map.tif`, `map.nc` and `track.geojson`; a
+failure to write them is logged, never fatal), the RMSE against the simulated field, and `status.json`.
+Every file is written to a temporary name, flushed to disk and renamed over the old one: a reader, or a
+crash, never finds half a file. The files before `status.json` are bounded in time (`bound_s`): past it
+they are skipped, and `status.json` is written all the same.
 Times in the survey files are UTC seconds: mission-clock times are moved by `epoch_s`.
 """
 
@@ -13,6 +17,8 @@ import asyncio
 import json
 import logging
 import math
+import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -37,6 +43,41 @@ SURVEY_METHODS = {
     "svgp": "stochastic variational Gaussian process (Hensman, Fusi and Lawrence 2013)",
 }
 """The method each `gp.model` names in the survey files' attributes."""
+SAVE_PHASES = ("gp-state.bin", "map.npz", "survey files", "rmse", "status.json")
+"""The final save's phases, in order (the daemon adds `record`: the state database's final record)."""
+SURVEY_FILES = ("samples.csv", "map.tif", "map.nc", "track.geojson")
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """`data` as `path`, whole or not at all: a temporary file, fsynced, renamed over `path`."""
+    temporary = path.with_name(path.name + ".tmp")
+    with temporary.open("wb") as stream:
+        stream.write(data)
+        stream.flush()
+        os.fsync(stream.fileno())
+    os.replace(temporary, path)
+    sync_directory(path.parent)
+
+
+def sync_file(path: Path) -> None:
+    """Flush a file another writer renamed into place (the survey files) to disk, if it is there."""
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except FileNotFoundError:
+        return
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def sync_directory(path: Path) -> None:
+    """The renames in `path` on disk too (a rename is durable only once its directory is)."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
 
 
 class Fixes(Protocol):
@@ -96,23 +137,53 @@ class Outputs:
 
     # -- the end -----------------------------------------------------------------------------------
 
-    async def save(self, belief: Belief | None, status: MissionStatus) -> None:
-        """The model's files, the survey files and the RMSE (into `status`), then `status.json`."""
-        if belief is not None:
-            (self.state_dir / "gp-state.bin").write_bytes(belief.state)
-            (self.state_dir / "map.npz").write_bytes(await asyncio.to_thread(map_npz, belief, self.workspace))
-            await asyncio.to_thread(self.write_survey, belief, status.samples_used)
-            status.rmse = await asyncio.to_thread(self.rmse, belief)
-        else:
-            self.recorder.close()  # nothing learned: samples.csv is all there is
+    async def save(
+        self,
+        belief: Belief | None,
+        status: MissionStatus,
+        *,
+        refresh: Callable[[], None] = lambda: None,
+        bound_s: float = math.inf,
+    ) -> None:
+        """The model's files, the survey files and the RMSE (into `status`), then `status.json`.
+
+        The files before `status.json` get `bound_s` wall seconds in all; `refresh` brings `status` up
+        to date right before it is written (one snapshot: nothing is awaited in between).
+        """
+        try:
+            async with asyncio.timeout(bound_s if math.isfinite(bound_s) else None):
+                await self._save_model(belief, status)
+        except TimeoutError:
+            logger.warning(
+                "final save: the map and survey files took over %.0f s: left as they were", bound_s
+            )
+        self.phase("status.json")
+        refresh()
         self.write_status(status)
 
+    async def _save_model(self, belief: Belief | None, status: MissionStatus) -> None:
+        if belief is None:
+            self.phase("survey files")
+            self.recorder.close()  # nothing learned: samples.csv is all there is
+            sync_file(self.state_dir / "samples.csv")
+            return
+        self.phase("gp-state.bin")
+        await asyncio.to_thread(write_atomic, self.state_dir / "gp-state.bin", belief.state)
+        self.phase("map.npz")
+        data = await asyncio.to_thread(map_npz, belief, self.workspace)
+        await asyncio.to_thread(write_atomic, self.state_dir / "map.npz", data)
+        self.phase("survey files")
+        await asyncio.to_thread(self.write_survey, belief, status.samples_used)
+        self.phase("rmse")
+        status.rmse = await asyncio.to_thread(self.rmse, belief)
+
+    def phase(self, name: str) -> None:
+        """A phase of the final save begins (logged: an operator, or a test, sees how far it got)."""
+        logger.info("final save: %s", name)
+
     def write_status(self, status: MissionStatus) -> None:
-        """`status.json`, replaced atomically (a reader never sees half of it)."""
-        path = self.state_dir / "status.json"
-        temporary = path.with_suffix(".tmp")
-        temporary.write_text(json.dumps(status.to_dict(), indent=2))
-        temporary.replace(path)
+        """`status.json`, replaced atomically and on disk (a reader never sees half of it)."""
+        write_atomic(self.state_dir / "status.json", json.dumps(status.to_dict(), indent=2).encode())
 
     def write_survey(self, belief: Belief, samples_used: int) -> None:
         """map.tif, map.nc and track.geojson beside samples.csv; a failure is logged, never fatal."""
@@ -129,7 +200,11 @@ class Outputs:
         )
         try:
             bounds = self.workspace.bounds_m
+            # Each file is written to a temporary name and renamed into place by the geo writers.
             self.recorder.finish(belief.model.predict, self.workspace.points_free, bounds, metadata)
+            for name in SURVEY_FILES:
+                sync_file(self.state_dir / name)
+            sync_directory(self.state_dir)
         except (OSError, ValueError) as exc:
             logger.warning("survey files not written in %s: %s", self.state_dir, exc)
 

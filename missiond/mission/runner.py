@@ -239,6 +239,7 @@ class MissionRunner:
             commit=mapper.flush,
             commit_period_s=self.config.mission.commit_period_s,
             on_sample=self._on_sample,
+            max_sources=self.config.sensor.max_sources,
         )
 
     def _on_sample(self, sample: Sample) -> None:

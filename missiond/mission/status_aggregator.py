@@ -26,6 +26,8 @@ logger = logging.getLogger(__name__)
 
 MAX_HEALTHY_LAG_S = 1.0
 """The loop lag above which the systemd watchdog is no longer fed."""
+SETTLED_FOLLOWER_STATES = ("idle", "done", "aborted")
+"""Follower states that stay true once the daemon has stopped; any other reads `stopped` in a final status."""
 
 
 class MissionTime:
@@ -70,7 +72,12 @@ class Recorder(Protocol):
 
 
 class StatusAggregator:
-    """`refresh()` brings `status` up to date; `healthy()` is what the systemd watchdog vouches for."""
+    """`refresh()` brings `status` up to date; `healthy()` is what the systemd watchdog vouches for.
+
+    `refresh()` reads every counter in one synchronous call: the ledger, whose counters make up
+    `received == used + rejected + pending`, changes only on the event loop's thread, so a status
+    serialised right after a refresh (nothing awaited in between) is one moment's, and balances.
+    """
 
     def __init__(
         self,
@@ -119,13 +126,20 @@ class StatusAggregator:
             return
         progress = self.follower.progress
         s.travelled_m = self.offset_m + progress.travelled_m
+        s.link = asdict(self.link.stats)
+        if s.phase in FINAL_PHASES:
+            # The daemon is past its end: nothing follows or listens any longer, whatever the components'
+            # last word was (a SITL that died leaves the follower `following`).
+            state = progress.state
+            s.follower = state if state in SETTLED_FOLLOWER_STATES else "stopped"
+            s.link_up = False
+            return
         s.follower = progress.state
         s.link_up = self.link.connected
-        s.link = asdict(self.link.stats)
         fix = self.link.last_fix
         if fix is not None and self.recorder is not None:
             self.recorder.position(fix)
-        if s.phase not in ("finishing", *FINAL_PHASES):
+        if s.phase != "finishing":
             s.phase = self._phase(progress.state)
 
     def _samples(self, s: MissionStatus) -> None:

@@ -138,7 +138,9 @@ class GcsOptions(Options):
     The socket binds the interface of `url`'s address (loopback by default). With `relay = false`
     (MAVProxy or mavlink-router already fans out) only our component speaks and listens here. Mission
     commands (pause, resume, abort) are taken from `operator_system_id` only; with `signing_key_hex` (64
-    hex digits, a 32-byte key; empty is off) MAVLink 2 signing is required both ways.
+    hex digits, a 32-byte key; empty is off) MAVLink 2 signing is required both ways. The config loader
+    fills `signing_key_hex` from `signing_key_file` (a file only its owner may read), so the key need
+    not be in the environment, where every child process would inherit it.
     """
 
     url: str = option("udpout:127.0.0.1:14551", doc="the ground station's MAVLink URL")
@@ -146,6 +148,9 @@ class GcsOptions(Options):
     component_id: int = option(191, 1, 255, doc="our component id on the GCS link")
     operator_system_id: int = option(255, 1, 255, doc="the only GCS system whose commands we take")
     signing_key_hex: str = option("", doc="MAVLink 2 signing key, 64 hex digits; empty: no signing")
+    signing_key_file: str = option(
+        "", doc="a file holding the signing key (64 hex digits, mode 0600), read at load; empty: none"
+    )
     signing_link_id: int = option(1, 0, 255, doc="our link id in signed frames")
     status_rate_hz: float = option(1.0, 0.05, 10.0, doc="mission figures per second")
     heartbeat_rate_hz: float = option(1.0, 0.1, 10.0, doc="our own HEARTBEAT rate")

@@ -36,6 +36,9 @@ class SensorOptions(Options):
     noise_sd: float = option(0.05, 0.0, 1.0e6, doc="virtual: Gaussian noise, sensor units")
     rate_hz: float = option(5.0, 0.0, 50.0, open_low=True, doc="virtual: readings per second at most")
     seed: int = option(0, 0, 2**32 - 1, doc="virtual: seed of the noise")
+    max_sources: int = option(
+        16, 1, 10_000, doc="distinct zenoh `source` names taken; more: rejected as `too many sources`"
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

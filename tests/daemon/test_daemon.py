@@ -27,7 +27,7 @@ class _Outputs:
         self.daemon = daemon
         self.saved: list[str] = []
 
-    async def save(self, belief: Any, status: MissionStatus) -> None:
+    async def save(self, belief: Any, status: MissionStatus, **bounds: Any) -> None:
         os.kill(os.getpid(), signal.SIGTERM)
         await asyncio.wait_for(self.daemon[0].should_exit.wait(), 30.0)  # the handler ran: still ours
         self.saved.append(status.phase)
@@ -93,6 +93,37 @@ async def test_signal_handlers_call_back_in_the_loop_and_are_restored_on_exit() 
         assert seen == []
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+async def test_a_handler_that_would_kill_the_process_is_not_restored_on_exit() -> None:
+    """Where SIGTERM's action was the default (death), a signal after the block is said and ignored: the
+    process that saved its mission exits with its own code."""
+    before = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        with SignalCatcher(lambda: None):
+            pass
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+        os.kill(os.getpid(), signal.SIGTERM)  # would end the test run if it were the default action
+        await asyncio.sleep(0.01)
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+async def test_signals_during_the_final_save_never_force_the_exit(tmp_path: Path) -> None:
+    """Once the save has begun, a first or a second signal starts no forced exit."""
+    daemon, _ = _daemon(tmp_path)
+    started: list[bool] = []
+
+    async def forced_exit() -> None:
+        started.append(True)
+
+    daemon.forced_exit = forced_exit  # type: ignore[method-assign]
+    daemon.saving = True
+    for _ in range(3):
+        daemon.handle_signal()
+    await asyncio.sleep(0)
+    assert not daemon.force_exit
+    assert started == []
 
 
 async def test_the_first_signal_asks_to_finish_and_the_second_forces_the_exit(tmp_path: Path) -> None:

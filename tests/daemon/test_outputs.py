@@ -5,7 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
+import threading
 from pathlib import Path
 from typing import Any, cast
 
@@ -16,7 +18,7 @@ from numpy.typing import NDArray
 from missiond.config import MissionConfig
 from missiond.geo import SurveyRecorder
 from missiond.mission.mapper import Belief
-from missiond.mission.outputs import Outputs, summary
+from missiond.mission.outputs import SAVE_PHASES, Outputs, summary, write_atomic
 from missiond.mission.samples import Sample
 from missiond.mission.status import MissionStatus
 from missiond.mission.world import build_frame
@@ -101,6 +103,68 @@ async def test_save_without_a_belief_or_a_truth_writes_only_the_log_and_the_stat
     assert not (tmp_path / "map.npz").exists()
     assert json.loads((tmp_path / "status.json").read_text())["reason"] == "no link"
     assert math.isnan(outputs.rmse(_belief(0.0)))
+
+
+def _temporary_files(directory: Path) -> list[Path]:
+    return list(directory.glob("*.tmp"))
+
+
+async def test_save_goes_through_its_phases_in_order_and_leaves_no_temporary_file(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Each phase logged as it begins, in `SAVE_PHASES` order; the status refreshed right before it is
+    written; every file whole, nothing `.tmp` left."""
+    outputs = _outputs(tmp_path)
+    status = MissionStatus("usv1", phase="stopped", samples_used=3)
+
+    def refresh() -> None:
+        status.samples_used = 7  # the last moment's count is the one written
+
+    with caplog.at_level(logging.INFO, logger="missiond.mission.outputs"):
+        await outputs.save(_belief(0.0), status, refresh=refresh)
+    phases = [m.removeprefix("final save: ") for m in caplog.messages if m.startswith("final save: ")]
+    assert tuple(phases) == SAVE_PHASES
+    assert json.loads((tmp_path / "status.json").read_text())["samples_used"] == 7
+    assert not _temporary_files(tmp_path)
+    for name in ("gp-state.bin", "map.npz", "map.tif", "map.nc", "track.geojson", "samples.csv"):
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
+class _SlowPlane(_Plane):
+    """A model whose predictions never come in time: the bound must end the save without them."""
+
+    def __init__(self, release: threading.Event) -> None:
+        super().__init__()
+        self.release = release
+
+    def predict(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self.release.wait(60.0)
+        return super().predict(xs)
+
+
+async def test_save_past_its_bound_keeps_the_files_it_has_and_still_writes_the_status(tmp_path: Path) -> None:
+    """The map cannot be predicted within the bound: the model state is saved, map.npz is not half
+    written, and status.json is written all the same."""
+    outputs = _outputs(tmp_path)
+    release = threading.Event()
+    belief = Belief(cast(Any, _SlowPlane(release)), batch_id=3, state=b"model-bytes", version=1)
+    status = MissionStatus("usv1", phase="stopped")
+    try:
+        await outputs.save(belief, status, bound_s=0.5)
+        assert (tmp_path / "gp-state.bin").read_bytes() == b"model-bytes"
+        assert not (tmp_path / "map.npz").exists()
+        assert json.loads((tmp_path / "status.json").read_text())["phase"] == "stopped"
+    finally:
+        release.set()
+
+
+def test_write_atomic_replaces_a_file_whole(tmp_path: Path) -> None:
+    """The old content until the new one is complete; no temporary file afterwards."""
+    path = tmp_path / "status.json"
+    write_atomic(path, b"old")
+    write_atomic(path, b"new" * 1000)
+    assert path.read_bytes() == b"new" * 1000
+    assert [p.name for p in tmp_path.iterdir()] == ["status.json"]
 
 
 def test_summary_names_every_figure_in_one_aligned_table(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
+from types import SimpleNamespace
 from typing import Any, cast
 
 import pytest
@@ -12,7 +13,7 @@ import pytest
 from missiond.bus import VehicleKeys
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.clock import LockstepClock
-from missiond.mission.ingest import Ingest
+from missiond.mission.ingest import MAX_IGNORED_NAMES, OTHER_SENSORS, TOO_MANY_SOURCES, Ingest
 from missiond.mission.mapquery import MapServer
 from missiond.mission.reporter import Reporter
 from missiond.mission.samples import Sample, SampleLedger, Validator
@@ -109,7 +110,7 @@ def test_map_queries_before_the_first_update_are_refused_and_the_path_is_kept() 
     assert answer["track"] == []
 
 
-def _ingest(bus: _Bus, ledger: SampleLedger, logged: list[Sample]) -> Ingest:
+def _ingest(bus: _Bus, ledger: SampleLedger, logged: list[Sample], max_sources: int = 16) -> Ingest:
     return Ingest(
         ledger,
         LockstepClock(),
@@ -122,6 +123,7 @@ def _ingest(bus: _Bus, ledger: SampleLedger, logged: list[Sample]) -> Ingest:
         commit=lambda: None,
         commit_period_s=1.0,
         on_sample=logged.append,
+        max_sources=max_sources,
     )
 
 
@@ -140,3 +142,48 @@ def test_a_good_sensor_payload_is_logged_and_published_and_a_bad_one_counted() -
     assert ingest.offer_payload(b"not json") == "malformed payload"
     assert ledger.rejected == {"malformed payload": 1}
     assert ledger.balanced()
+
+
+def test_distinct_source_names_past_the_bound_are_rejected_and_counted_not_kept() -> None:
+    """The first `max_sources` names are taken; a reading naming one more is `too many sources`, and the
+    status's per-source table stays at the bound however many names are made up."""
+    bus = _Bus()
+    ledger = SampleLedger(Validator(WORKSPACE.bounds_m, (-50.0, 50.0), fix_max_age_s=2.0))
+    ingest = _ingest(bus, ledger, [], max_sources=3)
+    now = time.time()
+
+    def offer(source: str, k: int) -> Sample | str:
+        reading = {"t_s": now - 1.0 + k * 1e-3, "value": 1.0, "x_m": 10.0, "y_m": 20.0, "source": source}
+        return ingest.offer_payload(json.dumps(reading).encode())
+
+    for k in range(500):
+        offer(f"driver{k}", k)
+    assert ledger.rejected == {TOO_MANY_SOURCES: 497}
+    assert set(ledger.accepted_by_source) == {"zenoh:driver0", "zenoh:driver1", "zenoh:driver2"}
+    assert isinstance(offer("driver1", 600), Sample)  # a source already taken keeps being taken
+    assert offer("driver999", 601) == TOO_MANY_SOURCES
+    assert ledger.balanced()
+
+
+class _Link:
+    """Readings of other MAVLink sensors than the mapped one, each under a new name."""
+
+    last_fix = None
+
+    def __init__(self, names: int) -> None:
+        self.names = names
+
+    async def sensor_readings(self) -> AsyncIterator[Any]:
+        for k in range(self.names):
+            yield SimpleNamespace(name=f"n{k}", value=1.0, x_m=1.0, y_m=1.0, time_s=float(k))
+
+
+async def test_ignored_mavlink_sensor_names_are_counted_by_name_up_to_a_bound() -> None:
+    """Past `MAX_IGNORED_NAMES` names the readings of other MAVLink sensors are counted together."""
+    ledger = SampleLedger(Validator(WORKSPACE.bounds_m, (-50.0, 50.0), fix_max_age_s=2.0))
+    ingest = _ingest(_Bus(), ledger, [])
+    await ingest.from_link(cast(Any, _Link(MAX_IGNORED_NAMES + 40)))
+    assert len(ingest.ignored) == MAX_IGNORED_NAMES + 1
+    assert ingest.ignored["other sensor 'n0'"] == 1
+    assert ingest.ignored[OTHER_SENSORS] == 40
+    assert ledger.received == 0  # not the mapped quantity: never offered

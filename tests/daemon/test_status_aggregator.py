@@ -120,6 +120,48 @@ def test_refresh_reads_the_vehicle_and_sets_the_phase_until_a_final_one(tmp_path
     store.close()
 
 
+def test_a_final_status_says_the_follower_stopped_and_the_link_is_down(tmp_path: Path) -> None:
+    """Failed with the follower's last word `following` (the SITL died): `stopped`, link down; a follower
+    that had finished or aborted keeps its state."""
+    aggregator, _, _, store = _aggregator(tmp_path)
+    link, follower = _Link(last_fix=_fix(3.0)), _Follower(state="following")
+    aggregator.watch(cast(Any, link), cast(Any, follower), cast(Any, _Bus()), "sensor")
+    aggregator.refresh()
+    assert (aggregator.status.follower, aggregator.status.link_up) == ("following", True)
+    for phase in ("failed", "stopped", "done"):
+        aggregator.status.phase = phase
+        follower.state = "following"
+        aggregator.refresh()
+        assert (aggregator.status.phase, aggregator.status.follower) == (phase, "stopped")
+        assert aggregator.status.link_up is False
+    for settled in ("done", "aborted", "idle"):
+        follower.state = settled
+        aggregator.refresh()
+        assert aggregator.status.follower == settled
+    store.close()
+
+
+def test_every_refresh_is_one_balanced_snapshot(tmp_path: Path) -> None:
+    """Readings offered, batched, learned and failed between refreshes: each refreshed status balances,
+    even where the mapper had already moved `samples_used` on its own."""
+    aggregator, _, ledger, store = _aggregator(tmp_path)
+    s = aggregator.status
+    for k in range(30):
+        ledger.offer(Reading("a", 1.0 if k % 7 else math.nan, 10.0, 20.0, float(k)))
+        if k % 5 == 4:
+            batch = ledger.take_batch()
+            assert batch is not None
+            if k % 10 == 4:
+                ledger.learned(batch.batch_id)
+                s.samples_used = ledger.used  # the mapper's own count, ahead of the last refresh
+            else:
+                ledger.failed(batch.batch_id)
+        aggregator.refresh()
+        rejected = sum(s.samples_rejected.values())
+        assert s.samples_received == s.samples_used + rejected + s.samples_pending, k
+    store.close()
+
+
 def test_backlog_is_what_the_store_accepted_and_the_model_has_not_learned(tmp_path: Path) -> None:
     """Committed minus used."""
     aggregator, _, ledger, store = _aggregator(tmp_path)

@@ -21,6 +21,7 @@ from missiond import __version__
 from missiond.bench import command as bench_command
 from missiond.config import ConfigError, MissionConfig, load_config
 from missiond.logs import configure_logging
+from missiond.replay import command as replay_command
 
 if TYPE_CHECKING:
     from missiond.geo import Frame
@@ -102,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", parents=[common], help="reproduce the paper's tables")
     bench_command.add_arguments(bench)
     bench.set_defaults(handler=cmd_bench)
+
+    replay = commands.add_parser(
+        "replay", parents=[common], help="relearn a mission's samples with other settings (or a grid of them)"
+    )
+    replay_command.add_arguments(replay)
+    replay.set_defaults(handler=cmd_replay)
     return parser
 
 
@@ -226,6 +233,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Run the paper's experiments (`missiond.bench`)."""
     configure_logging(args.log_level or "WARNING", args.log_format or "text")
     return bench_command.run(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Relearn a finished mission's samples (`missiond.replay`)."""
+    configure_logging(args.log_level or "WARNING", args.log_format or "text")
+    return replay_command.run(args)
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:

@@ -19,7 +19,9 @@ package must be placed here, or this test says it is missing):
 - `config`: composes every package's table into one `MissionConfig`, so it lies above all of them and
   below whoever reads a config.
 - `mission`: the daemon, wiring the domain packages from a config.
-- `bench`: drives the mission's components in lockstep.
+- `bench`: drives the mission's components in lockstep; its grids run here or on Dask (`bench.cluster`).
+- `replay`: relearns a finished mission's samples with the mission's regressor and writers, its grids on
+  the bench's cluster runner (so it sits above `bench`, below the command line).
 - `cli`: the command line; `__main__` above it runs it for `python -m missiond`.
 
 Imports between two packages of one layer are refused too: they say the layers are not yet split.
@@ -61,6 +63,7 @@ LAYERS = (
     _layer("config", "config"),
     _layer("mission", "mission"),
     _layer("bench", "bench"),
+    _layer("replay", "replay"),
     _layer("cli", "cli"),
     _layer("entry", "__main__"),
 )

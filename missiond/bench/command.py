@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from missiond.bench import fleet_command
 from missiond.bench.grid import (
     EPSILONS,
     MAPPERS,
@@ -49,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         help="fly every mission with this share of the budget and the mission time (e.g. 0.5)",
     )
-    parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes (spawn)")
+    add_cluster_arguments(parser)
     parser.add_argument("--quick", action="store_true", help="small preset for CI: 300 s, 4 methods")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs instead)")
     parser.add_argument("--report-only", action="store_true", help="rewrite tables and plots, run nothing")
@@ -78,10 +79,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=reduction.max_steps,
         help="cap on the learning steps of one delayed ExactGP update",
     )
+    fleet_command.add_arguments(parser)  # --fleet K: K boats in lockstep (missiond.bench.fleet)
+
+
+def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--jobs J` and `--scheduler tcp://HOST:PORT`: where a grid's runs are computed (bench and replay)."""
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="runs at once: J > 1 starts a local Dask cluster of J workers"
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="compute the runs on this running Dask scheduler's workers (they must see the config's files)",
+    )
+
+
+def check_scheduler(address: str | None) -> str | None:
+    """`--scheduler`: None, or a `tcp://HOST:PORT` (or `tls://`) address; ValueError naming the flag."""
+    if address is None:
+        return None
+    scheme, sep, rest = address.partition("://")
+    host, colon, port = rest.rpartition(":")
+    if not sep or scheme not in ("tcp", "tls") or not colon or not host or not port.isdigit():
+        raise ValueError(f"--scheduler: {address!r} is not tcp://HOST:PORT")
+    return address
 
 
 def run(args: argparse.Namespace) -> int:
     """Run what is missing of the grid, then write results.json, summary.md and the PNGs."""
+    if args.fleet:
+        return fleet_command.run(args)
     from missiond.bench.runner import BenchJob, Outcome, run_grid
 
     try:
@@ -89,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         mappers = parse_names(args.mappers, MAPPERS, "mappers")
         epsilons = parse_epsilons(args.epsilons)
         fraction = parse_fraction(args.budget_fraction)
+        scheduler = check_scheduler(args.scheduler)
     except ValueError as exc:
         print(f"missiond bench: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -122,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
             budget_fraction=fraction,
             config_kernel=config.gp.kernel,
         )
-        outcome = run_grid(job, specs, args.jobs, show_progress=not args.no_progress)
+        outcome = run_grid(job, specs, args.jobs, show_progress=not args.no_progress, scheduler=scheduler)
     wall_s = outcome.wall_s if outcome.done else None
     write_outputs(job, out_dir, config.mission.duration_s, wall_s, fraction)
     print(

@@ -1,18 +1,18 @@
-"""Run a grid of episodes: resumable, optionally in parallel `spawn` processes, with a progress bar.
+"""Run a grid of episodes: resumable, here or on Dask (a local cluster or a scheduler), with a progress bar.
 
-Each finished run is written at once to `DIR/runs/<run_id>.json` (and its maps to `DIR/maps/`), so an
-interrupted bench loses at most the runs in flight; a second call skips what is there. A run that
-raises is logged to `DIR/runs/<run_id>.error.txt` and retried by the next call.
+Each run is computed where `missiond.bench.cluster` puts it and comes back as its record and maps; this
+process writes it at once to `DIR/runs/<run_id>.json` (and its maps to `DIR/maps/`), so an interrupted
+bench loses at most the runs in flight; a second call skips what is there. A run that raises is logged
+to `DIR/runs/<run_id>.error.txt` and retried by the next call.
 """
 
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import dataclasses
+import io
 import json
 import logging
-import multiprocessing
 import os
 import sys
 import time
@@ -80,15 +80,22 @@ def run_path(out_dir: Path, spec: RunSpec) -> Path:
     return out_dir / "runs" / f"{spec.run_id}.json"
 
 
-def run_one(job: BenchJob, spec: RunSpec) -> dict[str, Any]:
-    """One run, in this process: its record, written to the run directory (also in a worker process)."""
+@dataclass(frozen=True)
+class RunResult:
+    """What one run computed: its record and its maps (`.npz` bytes), written by the caller."""
+
+    record: dict[str, Any]
+    maps_npz: bytes
+
+
+def compute_run(job: BenchJob, spec: RunSpec) -> RunResult:
+    """One run, wherever it is computed (this process or a cluster's worker): nothing is written."""
     import torch
 
     torch.set_num_threads(job.torch_threads)  # reductions in a fixed order: the same seed, the same bits
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])  # its first use imports torch._dynamo (~5 s):
     # paid here, not in the first run's GP time
     logging.getLogger("missiond").setLevel(logging.WARNING)
-    out_dir = Path(job.out_dir)
     world = world_of(job)
     config = job.config()
     if spec.kernel is not None:  # a row pinned to a kernel (the paper's stationary one)
@@ -99,25 +106,44 @@ def run_one(job: BenchJob, spec: RunSpec) -> dict[str, Any]:
     maps = {"final": episode.final_map(), "truth": world.evaluator.truth_grid()}
     if episode.rec.snapshot is not None:
         maps["at_snapshot"] = episode.rec.snapshot
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **maps)  # type: ignore[arg-type]
+    return RunResult(record, buffer.getvalue())
+
+
+def save_run(out_dir: Path, spec: RunSpec, result: RunResult) -> Path:
+    """Write a finished run's maps, then its record (atomically: a run is there whole or not at all)."""
     (out_dir / "maps").mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / "maps" / f"{spec.run_id}.npz", **maps)  # type: ignore[arg-type]
+    (out_dir / "maps" / f"{spec.run_id}.npz").write_bytes(result.maps_npz)
     path = run_path(out_dir, spec)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record))
-    os.replace(tmp, path)  # a run is there whole or not at all
-    return record
+    tmp.write_text(json.dumps(result.record))
+    os.replace(tmp, path)
+    path.with_suffix(".error.txt").unlink(missing_ok=True)
+    return path
 
 
-def _run_safely(job: BenchJob, spec: RunSpec) -> dict[str, Any] | str:
+def run_one(job: BenchJob, spec: RunSpec) -> dict[str, Any]:
+    """One run in this process, written to the run directory; its record."""
+    result = compute_run(job, spec)
+    save_run(Path(job.out_dir), spec, result)
+    return result.record
+
+
+def _compute_safely(task: tuple[BenchJob, RunSpec]) -> RunResult | str:
+    """A run's result, or its traceback (the worker's, which a cluster's error would not carry)."""
+    job, spec = task
     try:
-        return run_one(job, spec)
+        return compute_run(job, spec)
     except Exception:  # one broken run must not stop the grid: logged, retried next time
-        text = traceback.format_exc()
-        error = run_path(Path(job.out_dir), spec).with_suffix(".error.txt")
-        error.parent.mkdir(parents=True, exist_ok=True)
-        error.write_text(text)
-        return text
+        return traceback.format_exc()
+
+
+def _save_error(out_dir: Path, spec: RunSpec, text: str) -> None:
+    error = run_path(out_dir, spec).with_suffix(".error.txt")
+    error.parent.mkdir(parents=True, exist_ok=True)
+    error.write_text(text)
 
 
 @dataclass
@@ -130,39 +156,50 @@ class Outcome:
     wall_s: float = 0.0
 
 
-def run_grid(job: BenchJob, specs: Sequence[RunSpec], jobs: int = 1, show_progress: bool = True) -> Outcome:
-    """Run every spec that has no record yet; `jobs` > 1 uses that many spawned processes."""
+def run_grid(
+    job: BenchJob,
+    specs: Sequence[RunSpec],
+    jobs: int = 1,
+    show_progress: bool = True,
+    scheduler: str | None = None,
+) -> Outcome:
+    """Run every spec that has no record yet; each is written here as soon as it comes back.
+
+    Computed in this process (`jobs` 1), on a local Dask cluster of `jobs` workers, or on the workers of
+    the Dask `scheduler` given.
+    """
+    from missiond.bench.cluster import run_tasks
+
     out_dir = Path(job.out_dir)
     todo = [s for s in specs if not run_path(out_dir, s).exists()]
     outcome = Outcome(skipped=len(specs) - len(todo))
     t0 = time.monotonic()
-    with _progress(show_progress) as progress:
+    with progress_bar(show_progress) as progress:
         task = progress.add_task("bench", total=len(todo))
-
-        def finished(spec: RunSpec, result: dict[str, Any] | str) -> None:
+        tasks = [(job, spec) for spec in todo]
+        for done in run_tasks(_compute_safely, tasks, jobs=jobs, scheduler=scheduler, key=_task_key):
+            spec = done.item[1]
+            result = done.value if done.value is not None else done.error
             if isinstance(result, str):
+                _save_error(out_dir, spec, result)
                 outcome.failed.append(spec.run_id)
                 progress.console.print(f"FAILED {spec.run_id}: {result.strip().splitlines()[-1]}")
             else:
+                save_run(out_dir, spec, result)
                 outcome.done += 1
+                record = result.record
                 progress.console.print(
-                    f"{spec.run_id:<32} rmse {result['rmse']:.4f}  entropy {result['mean_entropy']:+.3f}  "
-                    f"path {result['path_length_m']:.0f} m  compute {result['compute_s']:.1f} s  "
-                    f"wall {result['wall_s']:.1f} s"
+                    f"{spec.run_id:<32} rmse {record['rmse']:.4f}  entropy {record['mean_entropy']:+.3f}  "
+                    f"path {record['path_length_m']:.0f} m  compute {record['compute_s']:.1f} s  "
+                    f"wall {record['wall_s']:.1f} s"
                 )
             progress.advance(task)
-
-        if jobs <= 1:
-            for spec in todo:
-                finished(spec, _run_safely(job, spec))
-        else:
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context) as pool:
-                futures = {pool.submit(_run_safely, job, spec): spec for spec in todo}
-                for future in concurrent.futures.as_completed(futures):
-                    finished(futures[future], future.result())
     outcome.wall_s = time.monotonic() - t0
     return outcome
+
+
+def _task_key(task: tuple[BenchJob, RunSpec]) -> str:
+    return task[1].run_id
 
 
 class _Quiet:
@@ -187,7 +224,8 @@ class _Quiet:
         return None
 
 
-def _progress(show: bool) -> Any:
+def progress_bar(show: bool) -> Any:
+    """A grid's progress bar (rich's; bench and replay), or a stand-in printing lines to stderr."""
     if not show:
         return _Quiet()
     from rich.progress import (

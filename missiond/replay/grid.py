@@ -1,0 +1,173 @@
+"""A grid of replay settings: `--grid KEY=V1,V2 ...` -> one replay per combination, one row each.
+
+    runs = settings_grid(fixed=["gp.steps_per_update=20"], grid=parse_grid(["gp.kernel=rbf,matern52"]))
+
+Each combination is relearned where `missiond.bench.cluster` puts it (here, a local Dask cluster, or a
+scheduler's workers: the task is a pure function of the mission log and the settings) and written here
+as it comes back: its files in `OUT/<run_id>/`, its row in `OUT/rows/<run_id>.json`. A second call
+skips the rows that are there, as the bench resumes. The table is `results.csv` and `results.json`.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from missiond.replay.log import MissionLog, ReplayError
+from missiond.replay.outputs import write_replay
+from missiond.replay.relearn import Relearned, relearn, replay_batches
+
+ROW_KEYS = (
+    "rmse",
+    "mean_entropy_nats",
+    "samples_used",
+    "batches",
+    "gp_updates",
+    "gp_updates_failed",
+    "inducing_points",
+    "learning_steps",
+    "cpu_s",
+)
+"""The figures of a row, after its settings."""
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """One replay: every override (`--set`, `--mapper`, then this combination's), and the varied ones."""
+
+    overrides: tuple[str, ...] = ()
+    varied: tuple[tuple[str, str], ...] = ()
+    """(key, value text) of this combination's grid settings, in the grid's order."""
+
+    @property
+    def run_id(self) -> str:
+        """A file-name-safe id, unique in a grid (`own` for the mission's own settings)."""
+        if not self.varied:
+            return "own"
+        words = [f"{key.removeprefix('gp.')}-{value}" for key, value in self.varied]
+        return re.sub(r"[^A-Za-z0-9_.=-]+", "_", "_".join(words)).strip("_")
+
+
+def split_values(text: str) -> list[str]:
+    """`"rbf,matern52"` -> two values; commas inside `[...]` or quotes belong to a value (`[1, 500]`)."""
+    values, depth, quote, start = [], 0, "", 0
+    for i, char in enumerate(text):
+        if quote:
+            quote = "" if char == quote else quote
+        elif char in "\"'":
+            quote = char
+        elif char == "[":
+            depth += 1
+        elif char == "]":
+            depth -= 1
+        elif char == "," and depth == 0:
+            values.append(text[start:i].strip())
+            start = i + 1
+    values.append(text[start:].strip())
+    return [v for v in values if v]
+
+
+def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """`["gp.kernel=rbf,matern52", ...]` -> [(key, values)]; ValueError naming `--grid` when malformed."""
+    grid: list[tuple[str, list[str]]] = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        values = split_values(text)
+        if not sep or not key.strip() or not values:
+            raise ValueError(f"--grid: {item!r} is not KEY=V1,V2 (e.g. gp.kernel=rbf,matern52)")
+        if any(key.strip() == k for k, _ in grid):
+            raise ValueError(f"--grid: {key.strip()} is given twice")
+        grid.append((key.strip(), values))
+    return grid
+
+
+def settings_grid(fixed: Sequence[str], grid: Sequence[tuple[str, list[str]]]) -> list[ReplaySettings]:
+    """Every combination of `grid` (the first key varies slowest), each after the `fixed` overrides."""
+    keys = [key for key, _ in grid]
+    combos = itertools.product(*(values for _, values in grid))
+    return [
+        ReplaySettings(
+            (*fixed, *(f"{k}={v}" for k, v in zip(keys, combo, strict=True))),
+            tuple(zip(keys, combo, strict=True)),
+        )
+        for combo in combos
+    ]
+
+
+def check_overrides(log: MissionLog, settings: Sequence[ReplaySettings]) -> None:
+    """Refuse, before any learning, a key outside `[gp]` or a value the config does not take."""
+    for one in settings:
+        for item in one.overrides:
+            if not item.strip().startswith("gp."):
+                raise ReplayError(item, "replay relearns the map: only gp.* settings apply")
+        log.config(one.overrides)  # ConfigError naming the key
+
+
+def learn(task: tuple[MissionLog, ReplaySettings]) -> tuple[Relearned, int]:
+    """One combination's relearning (a cluster's task): the model and how many batches it was given."""
+    log, settings = task
+    config = log.config(settings.overrides)
+    batches = replay_batches(log, config)
+    return relearn(config, batches), len(batches)
+
+
+def row_path(out_dir: Path, settings: ReplaySettings) -> Path:
+    """Where a finished combination's row goes."""
+    return out_dir / "rows" / f"{settings.run_id}.json"
+
+
+def save_row(
+    out_dir: Path, log: MissionLog, settings: ReplaySettings, relearned: Relearned, batches: int
+) -> dict[str, Any]:
+    """Write the combination's files into `out_dir/<run_id>/` and its row (atomically); the row."""
+    config = log.config(settings.overrides)
+    report = write_replay(out_dir / settings.run_id, log, config, relearned, batches, settings.overrides)
+    row = {"run_id": settings.run_id, **dict(settings.varied), **{k: report[k] for k in ROW_KEYS}}
+    if report["checkpoint"] is not None:
+        row["reproduces_checkpoint"] = report["checkpoint"]["reproduced"]
+    path = row_path(out_dir, settings)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.with_suffix(".tmp").write_text(json.dumps(row))
+    path.with_suffix(".tmp").replace(path)
+    return row
+
+
+def write_table(out_dir: Path, settings: Sequence[ReplaySettings]) -> list[dict[str, Any]]:
+    """`results.json` and `results.csv`: the rows of `settings` that are done, in the grid's order."""
+    rows = [json.loads(p.read_text()) for s in settings if (p := row_path(out_dir, s)).exists()]
+    (out_dir / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
+    columns = list(dict.fromkeys(key for row in rows for key in row))
+    with (out_dir / "results.csv").open("w", newline="") as stream:
+        writer = csv.DictWriter(stream, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
+
+
+def summary(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> str:
+    """The printed table: the varied settings, then RMSE, entropy, updates and CPU seconds."""
+    header = [*keys, "rmse", "entropy", "updates", "inducing", "cpu s"]
+    lines = [[*(str(row.get(k, "")) for k in keys), *_figures(row)] for row in rows]
+    widths = [max(len(h), *(len(line[i]) for line in lines)) for i, h in enumerate(header)]
+    out = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
+    out += ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in lines]
+    return "\n".join(out)
+
+
+def _figures(row: dict[str, Any]) -> list[str]:
+    rmse = row.get("rmse")
+    entropy = row.get("mean_entropy_nats")
+    return [
+        "-" if rmse is None or not math.isfinite(rmse) else f"{rmse:.4f}",
+        "-" if entropy is None else f"{entropy:+.3f}",
+        f"{row['gp_updates']} ({row['gp_updates_failed']})",
+        str(row["inducing_points"]),
+        f"{row['cpu_s']:.1f}",
+    ]

@@ -1,0 +1,117 @@
+"""The pure core of replay: a mission's samples, batch by batch, through a regressor built as its worker's.
+
+    config = log.config(settings.overrides)
+    relearned = relearn(config, replay_batches(log, config))
+
+The regressor is the GP worker's (`worker_gp_options` -> `build_regressor`: the same options, inducing
+cap, sensor noise and seed), and each batch is one `update`, as the worker makes it, on one torch thread
+as the worker runs. One difference, on purpose: learning is capped by its steps only, never by wall
+seconds (the mission's worker also stops at its share of the update period), so a replay gives the same
+numbers on any machine. It reproduces the mission's posterior exactly when no update of the mission was
+cut by that wall-clock cap (`ReplayReport.checkpoint` says whether it did).
+
+With the mission's own `gp.update_period_s` the batches are the mission's own (`MissionLog.batches`);
+with another period the learned samples are cut again into periods of that length from the first sample
+(the mission's clock: the autopilot's readings carry mission time).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from missiond.config import MissionConfig
+from missiond.gp import Regressor
+from missiond.mission.builders import build_regressor
+from missiond.mission.mapper import worker_gp_options
+from missiond.mission.samples import Batch, Sample
+from missiond.replay.log import MissionLog
+
+UPDATE_ERRORS = (ValueError, RuntimeError, ArithmeticError)
+"""What a failed `update` raises (the worker's list): the model is unchanged, the batch is put back."""
+
+
+@dataclass(frozen=True)
+class Relearned:
+    """What relearning gave: the model's state, and what its updates did."""
+
+    state: bytes
+    updates: int
+    failed: int
+    samples_used: int
+    inducing_points: int
+    hyperparameters: dict[str, Any]
+    learning_steps: int
+    cpu_s: float
+    stop_reasons: dict[str, int] = field(default_factory=dict)
+    """How the updates' learning ended (`converged`, `max_steps`, ...), counted."""
+
+
+def replay_regressor(config: MissionConfig) -> Regressor:
+    """A regressor built as the mission's GP worker builds it, learning capped by steps only."""
+    return build_regressor(worker_gp_options(config), capped_by_steps=True)
+
+
+def replay_batches(log: MissionLog, config: MissionConfig) -> list[Batch]:
+    """The batches to learn: the mission's own, or the learned samples cut at `config`'s period."""
+    if config.gp.update_period_s == log.config().gp.update_period_s:
+        return list(log.batches)
+    return rebatch(log.samples, config.gp.update_period_s)
+
+
+def rebatch(samples: Sequence[Sample], period_s: float) -> list[Batch]:
+    """`samples` (in learning order) cut into batches of `period_s` of their time, from the first one."""
+    if not samples:
+        return []
+    t0_s = min(s.t_s for s in samples)
+    groups: dict[int, list[Sample]] = {}
+    for sample in samples:
+        groups.setdefault(math.floor((sample.t_s - t0_s) / period_s), []).append(sample)
+    return [Batch(k + 1, tuple(groups[key])) for k, key in enumerate(sorted(groups))]
+
+
+def relearn(config: MissionConfig, batches: Sequence[Batch]) -> Relearned:
+    """Learn `batches` in order, one `update` each, as the worker does; the final model and its story.
+
+    A batch whose update fails leaves the model as it was and is learned with the next one, as the
+    mission puts a failed batch's samples back in front of the next batch.
+    """
+    import torch
+
+    torch.set_num_threads(1)  # the worker's own setting: the same reductions, the same bits
+    from missiond.gp._base import learned_values
+
+    regressor = replay_regressor(config)
+    cpu0 = time.process_time()
+    updates = failed = used = steps = inducing = 0
+    reasons: Counter[str] = Counter()
+    carried: tuple[Sample, ...] = ()
+    for batch in batches:
+        todo = Batch(batch.batch_id, (*carried, *batch.samples))
+        try:
+            report = regressor.update(todo.xy, todo.values)
+        except UPDATE_ERRORS:
+            failed += 1
+            carried = todo.samples
+            continue
+        carried = ()
+        updates += 1
+        used += len(todo.samples)
+        steps += report.steps
+        inducing = int(report.m_inducing)
+        reasons[report.learning_stop_reason] += 1
+    return Relearned(
+        state=regressor.state_bytes(),
+        updates=updates,
+        failed=failed,
+        samples_used=used,
+        inducing_points=inducing,
+        hyperparameters=learned_values(regressor),
+        learning_steps=steps,
+        cpu_s=time.process_time() - cpu0,
+        stop_reasons=dict(reasons),
+    )

@@ -5,6 +5,7 @@
 - `mcap_writer`: the chunked MCAP file, its segments across `--resume`, its size bound.
 - `viewer`: the Foxglove WebSocket server (`[viewer]`, off by default, loopback).
 - `recorder`: the bounded queue and the thread that encodes and writes, off the mission's event loop.
+- `reader`: the messages back, from a finished file or one cut mid-write (`iter_recorded`).
 - `layout`: `docs/foxglove-layout.json`, generated from the topics.
 
 Layering: a domain package beside `gp` and `planning`; it imports only `options` and the foxglove SDK and
@@ -15,6 +16,7 @@ adapter is `missiond.mission.recorder_task`.
 from missiond.recording.channels import TOPICS, Header, MapGeometry, Topic, geometry_over
 from missiond.recording.mcap_writer import FILE_NAME, McapFile, next_segment, segment_paths
 from missiond.recording.options import RecordingOptions, ViewerOptions
+from missiond.recording.reader import Recorded, iter_mission, iter_recorded
 from missiond.recording.recorder import Job, Message, Recorder
 from missiond.recording.viewer import LiveView
 
@@ -27,11 +29,14 @@ __all__ = [
     "MapGeometry",
     "McapFile",
     "Message",
+    "Recorded",
     "Recorder",
     "RecordingOptions",
     "Topic",
     "ViewerOptions",
     "geometry_over",
+    "iter_mission",
+    "iter_recorded",
     "next_segment",
     "segment_paths",
 ]

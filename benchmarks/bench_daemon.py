@@ -10,7 +10,10 @@ Goals: loop lag p99 < 50 ms, map query p99 < 50 ms, 500 Hz ingested with nothing
 missed deadline at scaled:20, and the 2000 s Swan mission at scaled:50 with every 10 s batch learned on
 its own (one update per batch, none failed) and no missed deadline. Exit 1 when a goal fails.
 
-    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan]
+With `--viewer` the daemon also serves its live Foxglove view and this process subscribes to every
+channel for the whole mission (messages and bytes received, the recorder's drops): the same goals hold.
+
+    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan] [--viewer]
 """
 
 from __future__ import annotations
@@ -58,6 +61,10 @@ class Run:
     status: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     exit_code: int = -1
+    viewer: bool = False
+    """Serve the live view, with a client subscribed to every channel."""
+    live: dict[str, list[int]] = field(default_factory=dict)
+    """Live-view messages and bytes received, by topic."""
 
 
 async def _wait_status(
@@ -102,6 +109,38 @@ def _put_readings(bus: ZenohBus, rate_hz: int, seconds: float) -> int:
     return sent
 
 
+async def _watch_live(address: str, run: Run) -> None:
+    """A Foxglove WebSocket client subscribed to every channel the daemon advertises, until it closes."""
+    import websockets  # the live view's test client (a dev dependency)
+    from websockets.typing import Subprotocol
+
+    topics: dict[int, str] = {}  # by subscription id
+    subscribed: set[int] = set()  # channel ids
+    offered = [Subprotocol("foxglove.sdk.v1"), Subprotocol("foxglove.websocket.v1")]
+    try:
+        async with websockets.connect(f"ws://{address}", subprotocols=offered, max_size=None) as ws:
+            async for frame in ws:
+                if isinstance(frame, str):
+                    message = json.loads(frame)
+                    if message.get("op") == "advertise":
+                        new = [c for c in message["channels"] if c["id"] not in subscribed]
+                        ids = range(len(topics) + 1, len(topics) + 1 + len(new))
+                        subscribed.update(c["id"] for c in new)
+                        topics |= {i: c["topic"] for i, c in zip(ids, new, strict=True)}
+                        subscriptions = [
+                            {"id": i, "channelId": c["id"]} for i, c in zip(ids, new, strict=True)
+                        ]
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+                elif frame[0] == 1:  # message data: subscription id, log time, payload
+                    counts = run.live.setdefault(
+                        topics.get(int.from_bytes(frame[1:5], "little"), "?"), [0, 0]
+                    )
+                    counts[0] += 1
+                    counts[1] += len(frame) - 13
+    except (OSError, websockets.ConnectionClosed):
+        pass  # the mission is over: the server closed
+
+
 async def _ingest(bus: ZenohBus, statuses: list[dict[str, Any]], run: Run) -> None:
     for rate in RATES_HZ:
         before = statuses[-1]
@@ -123,6 +162,7 @@ async def _mission(run: Run, *, probe: bool) -> None:
         "zenoh.listen": [endpoint],
         "gcs.url": f"udpout:127.0.0.1:{free_udp_port()}",
         "logging.level": "WARNING",
+        **({"viewer.enabled": True, "viewer.port": 0} if run.viewer else {}),
     }
     args = [sys.executable, "-m", "missiond", "run", run.config]
     for key, value in settings.items():
@@ -138,6 +178,9 @@ async def _mission(run: Run, *, probe: bool) -> None:
                     statuses.append(json.loads(message.payload))
 
             watcher = asyncio.create_task(watch())
+            if run.viewer:
+                up = await _wait_status(statuses, lambda s: (s.get("recording") or {}).get("viewer"), 120)
+                live = asyncio.create_task(_watch_live(up["recording"]["viewer"], run))
             await _wait_status(statuses, lambda s: s["gp_updates"] >= 1, 120)
             stop = asyncio.Event()
             querying = asyncio.create_task(_query_map(bus, run, stop))
@@ -153,6 +196,8 @@ async def _mission(run: Run, *, probe: bool) -> None:
             stop.set()
             await querying
             watcher.cancel()
+            if run.viewer:
+                await asyncio.wait_for(live, 30.0)
     finally:
         if process.returncode is None:
             process.kill()
@@ -200,6 +245,9 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             )
             print(f"\nGP worker restart after SIGKILL: {run.restart_s:.2f} s (spawn, import, first reply)")
     for run in runs:
+        if run.viewer:
+            goals += _report_live(run)
+    for run in runs:
         s = run.status
         if run.clock == "scaled:20":
             goals.append((s["missed_replan_deadlines"] == 0, f"{run.name}: no missed deadline at scaled:20"))
@@ -220,18 +268,44 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
     return goals
 
 
+def _report_live(run: Run) -> list[tuple[bool, str]]:
+    """The live view's traffic and the recording's figures of one run."""
+    recording = run.status.get("recording") or {}
+    print(f"\nlive view ({run.name}): a client subscribed to every channel for the whole mission")
+    print(f"{'topic':<16}{'received':>10}{'KB':>10}{'recorded':>10}")
+    for topic, (count, size) in sorted(run.live.items()):
+        print(f"{topic:<16}{count:>10}{size / 1e3:>10.1f}{recording.get('messages', {}).get(topic, 0):>10}")
+    print(
+        f"mission.mcap {recording.get('bytes', 0) / 1e6:.2f} MB, dropped {recording.get('dropped')}, "
+        f"skipped {recording.get('skipped')}, errors {recording.get('errors')}, "
+        f"queue max {recording.get('queue_max')}"
+    )
+    got = {topic for topic, (count, _) in run.live.items() if count}
+    return [
+        (
+            {"/map", "/pose/fix", "/status"} <= got,
+            f"{run.name}: the client received the map, pose and status",
+        ),
+        (
+            recording.get("dropped") == 0,
+            f"{run.name}: the recorder dropped nothing: {recording.get('dropped')}",
+        ),
+    ]
+
+
 async def main() -> int:
     """Run the missions, print the tables, exit 1 on a missed goal."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=["default", "swan"], default=None)
+    parser.add_argument("--viewer", action="store_true", help="the live view on, a client on every channel")
     args = parser.parse_args()
     runs = []
     if args.only in (None, "default"):
-        default = Run("default", "configs/default.toml", "scaled:20", 600.0)
+        default = Run("default", "configs/default.toml", "scaled:20", 600.0, viewer=args.viewer)
         await _mission(default, probe=True)
         runs.append(default)
     if args.only in (None, "swan"):
-        swan = Run("swan", "configs/swan.toml", "scaled:50", 2000.0)
+        swan = Run("swan", "configs/swan.toml", "scaled:50", 2000.0, viewer=args.viewer)
         await _mission(swan, probe=False)
         runs.append(swan)
     goals = _report(runs)

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from missiond.bench import fleet_command
-from missiond.bench import fleet_command
 from missiond.bench.grid import (
     EPSILONS,
     MAPPERS,
@@ -81,7 +80,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="cap on the learning steps of one delayed ExactGP update",
     )
     fleet_command.add_arguments(parser)  # --fleet K: K boats in lockstep (missiond.bench.fleet)
-    fleet_command.add_arguments(parser)  # --fleet K: K boats in lockstep (missiond.bench.fleet)
 
 
 def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,8 +108,6 @@ def check_scheduler(address: str | None) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run what is missing of the grid, then write results.json, summary.md and the PNGs."""
-    if args.fleet:
-        return fleet_command.run(args)
     if args.fleet:
         return fleet_command.run(args)
     from missiond.bench.runner import BenchJob, Outcome, run_grid

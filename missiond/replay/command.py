@@ -19,8 +19,13 @@ from missiond.config import ConfigError
 from missiond.gp.options import ModelName
 
 if TYPE_CHECKING:  # the CLI builds its parser without loading the mission's modules
-    from missiond.replay.grid import ReplaySettings
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from missiond.config import MissionConfig
+    from missiond.replay.grid import ReplaySettings, Task
     from missiond.replay.log import MissionLog
+    from missiond.replay.outputs import ReplayWorld
 
 EXIT_USAGE = 2
 MAPPERS: tuple[ModelName, ...] = ("exact", "streaming", "svgp")
@@ -68,11 +73,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _one(log: MissionLog, settings: ReplaySettings, out_dir: Path) -> int:
     from missiond.replay.grid import learn
-    from missiond.replay.outputs import write_replay
+    from missiond.replay.outputs import replay_world, write_replay
 
-    relearned, batches = learn((log, settings))
     config = log.config(settings.overrides)
-    report = write_replay(out_dir, log, config, relearned, batches, settings.overrides)
+    world = replay_world(config)
+    relearned, batches = learn((log, settings, _map_points(config, world)))
+    report = write_replay(out_dir, log, config, relearned, batches, settings.overrides, world)
     rmse = report["rmse"]
     lines = [
         f"replayed {log.source}: {report['samples_used']} samples in {batches} batches, "
@@ -102,21 +108,24 @@ def _grid(
     from missiond.bench.cluster import run_tasks
     from missiond.bench.runner import progress_bar
     from missiond.replay.grid import learn, row_path, save_row, summary, write_table
+    from missiond.replay.outputs import replay_world
 
     out_dir: Path = args.out
+    world = replay_world(log.config())  # only gp.* settings vary: one world for every combination
+    points = _map_points(log.config(), world)
     todo = [s for s in settings if not row_path(out_dir, s).exists()]
     failed: list[str] = []
     t0 = time.monotonic()
     with progress_bar(not args.no_progress) as progress:
         task = progress.add_task("replay", total=len(todo))
-        tasks = [(log, s) for s in todo]
+        tasks = [(log, s, points) for s in todo]
         for done in run_tasks(learn, tasks, jobs=args.jobs, scheduler=scheduler, key=_task_key):
             one = done.item[1]
             if done.value is None:
                 failed.append(one.run_id)
                 progress.console.print(f"FAILED {one.run_id}: {done.error}")
             else:
-                row = save_row(out_dir, log, one, *done.value)
+                row = save_row(out_dir, log, one, done.value, world)
                 rmse = row["rmse"]
                 figure = f"rmse {rmse:.4f}" if rmse is not None else "rmse -"
                 progress.console.print(f"{one.run_id:<40} {figure}  cpu {row['cpu_s']:.1f} s")
@@ -130,5 +139,12 @@ def _grid(
     return 1 if failed else 0
 
 
-def _task_key(task: tuple[MissionLog, ReplaySettings]) -> str:
+def _task_key(task: Task) -> str:
     return task[1].run_id
+
+
+def _map_points(config: MissionConfig, world: ReplayWorld) -> NDArray[np.float64] | None:
+    """Where each update's map is kept for the replay's recording (None: recording off in the config)."""
+    from missiond.replay.recording import map_centres
+
+    return map_centres(config, world.workspace) if config.recording.enabled else None

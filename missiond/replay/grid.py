@@ -20,8 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from missiond.replay.log import MissionLog, ReplayError
-from missiond.replay.outputs import write_replay
+from missiond.replay.outputs import ReplayWorld, write_replay
 from missiond.replay.relearn import Relearned, relearn, replay_batches
 
 ROW_KEYS = (
@@ -110,12 +113,16 @@ def check_overrides(log: MissionLog, settings: Sequence[ReplaySettings]) -> None
         log.config(one.overrides)  # ConfigError naming the key
 
 
-def learn(task: tuple[MissionLog, ReplaySettings]) -> tuple[Relearned, int]:
+Task = tuple[MissionLog, ReplaySettings, "NDArray[np.float64] | None"]
+"""A combination to relearn: the log, the settings, the points of its recording's map (None: no maps)."""
+
+
+def learn(task: Task) -> tuple[Relearned, int]:
     """One combination's relearning (a cluster's task): the model and how many batches it was given."""
-    log, settings = task
+    log, settings, points = task
     config = log.config(settings.overrides)
     batches = replay_batches(log, config)
-    return relearn(config, batches), len(batches)
+    return relearn(config, batches, points), len(batches)
 
 
 def row_path(out_dir: Path, settings: ReplaySettings) -> Path:
@@ -124,11 +131,18 @@ def row_path(out_dir: Path, settings: ReplaySettings) -> Path:
 
 
 def save_row(
-    out_dir: Path, log: MissionLog, settings: ReplaySettings, relearned: Relearned, batches: int
+    out_dir: Path,
+    log: MissionLog,
+    settings: ReplaySettings,
+    done: tuple[Relearned, int],
+    world: ReplayWorld | None = None,
 ) -> dict[str, Any]:
     """Write the combination's files into `out_dir/<run_id>/` and its row (atomically); the row."""
+    relearned, batches = done
     config = log.config(settings.overrides)
-    report = write_replay(out_dir / settings.run_id, log, config, relearned, batches, settings.overrides)
+    report = write_replay(
+        out_dir / settings.run_id, log, config, relearned, batches, settings.overrides, world
+    )
     row = {"run_id": settings.run_id, **dict(settings.varied), **{k: report[k] for k in ROW_KEYS}}
     if report["checkpoint"] is not None:
         row["reproduces_checkpoint"] = report["checkpoint"]["reproduced"]

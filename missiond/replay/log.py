@@ -75,12 +75,20 @@ class MissionLog:
 
 
 def read_log(path: Path) -> MissionLog:
-    """The mission in `path`: a state directory (its `mission.sqlite`) or the database file itself."""
+    """The mission in `path`: a state directory (its `mission.sqlite`), the database, or a `FILE.mcap`."""
+    if path.suffix == ".mcap":
+        from missiond.replay.mcap_log import read_mcap
+
+        return read_mcap(path)
     database = path / DATABASE if path.is_dir() else path
     if not database.exists():
-        raise ReplayError(path, f"no {DATABASE} here (give a mission's state directory)")
+        raise ReplayError(path, f"no {DATABASE} here (give a mission's state directory or a FILE.mcap)")
+    # Read-only, and without a trace: a database closed cleanly has no WAL, and is opened immutable (no
+    # -wal and -shm files left beside it); one still written (or crashed) is read with its WAL.
+    wal = database.with_name(database.name + "-wal").exists()
     try:
-        db = sqlite3.connect(f"file:{database}?mode=ro", uri=True)
+        uri = f"{database.resolve().as_uri()}?{'mode=ro' if wal else 'immutable=1'}"
+        db = sqlite3.connect(uri, uri=True)
     except sqlite3.Error as exc:
         raise ReplayError(database, f"cannot be opened: {exc}") from exc
     try:

@@ -22,7 +22,7 @@ import numpy as np
 from missiond.config import MissionConfig
 from missiond.field import build_field
 from missiond.field.types import ScalarField, grid_points
-from missiond.geo import SurveyRecorder
+from missiond.geo import Frame, SurveyRecorder
 from missiond.gp import Regressor, load_state
 from missiond.mission.boat import sensor_name
 from missiond.mission.mapper import ENTROPY_GRID, Belief
@@ -33,6 +33,7 @@ from missiond.mission.world import build_frame, build_workspace
 from missiond.planning import Workspace
 from missiond.planning.entropy import entropy_from_variance
 from missiond.replay.log import MissionLog
+from missiond.replay.recording import write_recording
 from missiond.replay.relearn import Relearned
 
 MAP_CELLS = 50
@@ -82,6 +83,22 @@ def mean_entropy(model: Regressor, workspace: Workspace) -> float:
     return float(entropy_from_variance(np.maximum(var, 1e-12)).mean())
 
 
+@dataclass(frozen=True)
+class ReplayWorld:
+    """The mission's frame, field and workspace, built from its config as the mission built them."""
+
+    frame: Frame
+    field: ScalarField
+    workspace: Workspace
+
+
+def replay_world(config: MissionConfig) -> ReplayWorld:
+    """The world of `config` (a raster field is read from the path the config names)."""
+    frame = build_frame(config)
+    field = build_field(config.field, frame)
+    return ReplayWorld(frame, field, build_workspace(config, field, frame))
+
+
 def known_truth(config: MissionConfig, field: ScalarField) -> ScalarField | None:
     """The field a mission's samples came from, when it was simulated (else None: no RMSE)."""
     return field if config.mission.vehicle == "sitl" or config.sensor.kind == "virtual" else None
@@ -94,11 +111,14 @@ def write_replay(
     relearned: Relearned,
     batches: int,
     overrides: tuple[str, ...] = (),
+    world: ReplayWorld | None = None,
 ) -> dict[str, Any]:
-    """Write the mission's files for the relearned model into `out_dir`, and `replay.json`; its content."""
-    frame = build_frame(config)
-    field = build_field(config.field, frame)
-    workspace = build_workspace(config, field, frame)
+    """Write the mission's files for the relearned model into `out_dir`, and `replay.json`; its content.
+
+    With the relearned model's snapshots, `mission.mcap` too (`missiond.replay.recording`).
+    """
+    world = world or replay_world(config)
+    frame, field, workspace = world.frame, world.field, world.workspace
     out_dir.mkdir(parents=True, exist_ok=True)
     outputs = Outputs(
         out_dir,
@@ -139,6 +159,8 @@ def write_replay(
         "hyperparameters": relearned.hyperparameters,
         "checkpoint": None if match is None else {**asdict(match), "reproduced": match.reproduced},
     }
+    if relearned.snapshots:
+        report["recording"] = write_recording(out_dir, log, config, relearned, frame, workspace).name
     (out_dir / "replay.json").write_text(json.dumps(report, indent=2))
     return report
 

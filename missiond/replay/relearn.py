@@ -24,6 +24,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from missiond.config import MissionConfig
 from missiond.gp import Regressor
 from missiond.mission.builders import build_regressor
@@ -33,6 +36,19 @@ from missiond.replay.log import MissionLog
 
 UPDATE_ERRORS = (ValueError, RuntimeError, ArithmeticError)
 """What a failed `update` raises (the worker's list): the model is unchanged, the batch is put back."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The map after one update, at the points asked for (float32: what a recording keeps)."""
+
+    batch_id: int
+    samples_used: int
+    t_s: float
+    """The time of the update's newest sample (the source's clock)."""
+    mean: NDArray[np.float32]
+    sd: NDArray[np.float32]
+    inducing_points: int
 
 
 @dataclass(frozen=True)
@@ -49,6 +65,8 @@ class Relearned:
     cpu_s: float
     stop_reasons: dict[str, int] = field(default_factory=dict)
     """How the updates' learning ended (`converged`, `max_steps`, ...), counted."""
+    snapshots: tuple[Snapshot, ...] = ()
+    """The map after each update, when points were asked for (for the replay's recording)."""
 
 
 def replay_regressor(config: MissionConfig) -> Regressor:
@@ -74,11 +92,14 @@ def rebatch(samples: Sequence[Sample], period_s: float) -> list[Batch]:
     return [Batch(k + 1, tuple(groups[key])) for k, key in enumerate(sorted(groups))]
 
 
-def relearn(config: MissionConfig, batches: Sequence[Batch]) -> Relearned:
+def relearn(
+    config: MissionConfig, batches: Sequence[Batch], snapshot_at: NDArray[np.float64] | None = None
+) -> Relearned:
     """Learn `batches` in order, one `update` each, as the worker does; the final model and its story.
 
     A batch whose update fails leaves the model as it was and is learned with the next one, as the
-    mission puts a failed batch's samples back in front of the next batch.
+    mission puts a failed batch's samples back in front of the next batch. With `snapshot_at` ((n, 2)
+    points), the map there after each update is kept too (predicting never changes the model).
     """
     import torch
 
@@ -89,6 +110,7 @@ def relearn(config: MissionConfig, batches: Sequence[Batch]) -> Relearned:
     cpu0 = time.process_time()
     updates = failed = used = steps = inducing = 0
     reasons: Counter[str] = Counter()
+    snapshots: list[Snapshot] = []
     carried: tuple[Sample, ...] = ()
     for batch in batches:
         todo = Batch(batch.batch_id, (*carried, *batch.samples))
@@ -104,6 +126,8 @@ def relearn(config: MissionConfig, batches: Sequence[Batch]) -> Relearned:
         steps += report.steps
         inducing = int(report.m_inducing)
         reasons[report.learning_stop_reason] += 1
+        if snapshot_at is not None:
+            snapshots.append(_snapshot(regressor, todo, used, inducing, snapshot_at))
     return Relearned(
         state=regressor.state_bytes(),
         updates=updates,
@@ -114,4 +138,14 @@ def relearn(config: MissionConfig, batches: Sequence[Batch]) -> Relearned:
         learning_steps=steps,
         cpu_s=time.process_time() - cpu0,
         stop_reasons=dict(reasons),
+        snapshots=tuple(snapshots),
     )
+
+
+def _snapshot(
+    regressor: Regressor, batch: Batch, used: int, inducing: int, points: NDArray[np.float64]
+) -> Snapshot:
+    mean, var = regressor.predict(points)
+    sd = np.sqrt(np.maximum(np.asarray(var), 0.0))
+    t_s = max(s.t_s for s in batch.samples)
+    return Snapshot(batch.batch_id, used, t_s, np.asarray(mean, np.float32), sd.astype(np.float32), inducing)

@@ -1,0 +1,201 @@
+"""`missiond replay` of a real (short) mission: its own settings give its checkpoint, `--mapper exact`
+gives the exact GP's map, a grid writes one row per combination and resumes, bad settings exit 2."""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from missiond.gp import load_state
+from tests.daemon.support import REPO_ROOT, run_args
+
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1200)]
+
+MISSION = {
+    "mission.duration_s": 40.0,
+    "clock.mode": "scaled:2",
+    # The mission's worker also stops learning at its share of the period (wall seconds); replay stops at
+    # the steps only. A generous share (5 wall s an update) and few steps keep the cap from biting here.
+    "gp.learning_share": 1.0,
+    "gp.steps_per_update": 10,
+}
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished mission's state dir (the SITL boat on the synthetic field, ~20 wall s of mission)."""
+    state = tmp_path_factory.mktemp("mission") / "state"
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    done = subprocess.run(
+        run_args(state, endpoint, **{k.replace(".", "__"): v for k, v in MISSION.items()}),
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return state
+
+
+def _free_port() -> int:
+    from missiond.ports import free_tcp_port
+
+    return free_tcp_port()
+
+
+def replay(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "missiond", "replay", *args, "--no-progress"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+
+
+def _checkpoint(state: Path) -> tuple[int, bytes]:
+    with sqlite3.connect(state / "mission.sqlite") as db:
+        row = db.execute("SELECT batch_id, state FROM checkpoints ORDER BY batch_id DESC LIMIT 1").fetchone()
+    return int(row[0]), bytes(row[1])
+
+
+def _learned(state: Path) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    with sqlite3.connect(state / "mission.sqlite") as db:
+        rows = db.execute(
+            "SELECT x_m, y_m, value FROM samples WHERE batch_id IS NOT NULL ORDER BY id"
+        ).fetchall()
+    data = np.asarray(rows, dtype=np.float64)
+    return data[:, :2], data[:, 2]
+
+
+def _map_points(path: Path) -> tuple[np.ndarray[Any, Any], dict[str, np.ndarray[Any, Any]]]:
+    with np.load(path) as grid:
+        maps = {k: grid[k] for k in grid.files}
+    gx, gy = np.meshgrid(maps["x_m"], maps["y_m"]) if maps["x_m"].ndim == 1 else (maps["x_m"], maps["y_m"])
+    return np.column_stack([gx.ravel(), gy.ravel()]), maps
+
+
+def test_own_settings_give_the_missions_last_checkpoint(mission: Path, tmp_path: Path) -> None:
+    """Mean and variance on the map grid equal the checkpoint in mission.sqlite to 1e-9; the files are
+    the mission's (maps, samples, track, status) and the RMSE is the mission's."""
+    out = tmp_path / "own"
+    done = replay(str(mission), "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "reproduced" in done.stdout
+    for name in (
+        "map.npz",
+        "map.tif",
+        "map.nc",
+        "samples.csv",
+        "track.geojson",
+        "status.json",
+        "gp-state.bin",
+    ):
+        assert (out / name).stat().st_size > 0, name
+    points, maps = _map_points(out / "map.npz")
+    _, state = _checkpoint(mission)
+    mean, var = load_state(state).predict(points)
+    assert np.max(np.abs(maps["mean"].ravel() - mean)) <= 1e-9
+    assert np.max(np.abs(maps["var"].ravel() - var)) <= 1e-9
+    report = json.loads((out / "replay.json").read_text())
+    assert report["own_settings"]
+    assert report["checkpoint"]["reproduced"]
+    status = json.loads((out / "status.json").read_text())
+    mission_status = json.loads((mission / "status.json").read_text())
+    assert status["samples_used"] == mission_status["samples_used"] == len(_learned(mission)[1])
+    assert status["rmse"] == pytest.approx(mission_status["rmse"], abs=1e-9)
+    assert math.isfinite(status["rmse"])
+
+
+JITTER = 1e-8
+"""`gp.jitter` (relative to the outputscale), the default the mission ran with."""
+
+
+def _matern32(
+    a: np.ndarray[Any, Any], b: np.ndarray[Any, Any], lengthscale_m: Any, outputscale: float
+) -> Any:
+    scaled = (a[:, None, :] - b[None, :, :]) / np.asarray(lengthscale_m)
+    t = np.sqrt(3.0) * np.sqrt((scaled**2).sum(-1))
+    return outputscale * (1.0 + t) * np.exp(-t)
+
+
+def test_mapper_exact_gives_the_exact_gp_on_the_samples(mission: Path, tmp_path: Path) -> None:
+    """`--mapper exact`: the map is an exact GP's posterior on every learned sample, computed here in closed
+    form (numpy) with the replay's final hyperparameters."""
+    out = tmp_path / "exact"
+    done = replay(str(mission), "--mapper", "exact", "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((out / "replay.json").read_text())
+    assert report["model"] == "exact"
+    assert not report["own_settings"]
+    assert report["checkpoint"] is None
+    h = report["hyperparameters"]
+    x, y = _learned(mission)
+    points, maps = _map_points(out / "map.npz")
+    nugget = h["noise_sd"] ** 2 + JITTER * h["outputscale"]  # the jitter ExactGP always adds
+    k_xx = _matern32(x, x, h["lengthscale_m"], h["outputscale"]) + nugget * np.eye(len(y))
+    k_px = _matern32(points, x, h["lengthscale_m"], h["outputscale"])
+    mean = h["mean"] + k_px @ np.linalg.solve(k_xx, y - h["mean"])
+    var = h["outputscale"] - np.einsum("ij,ji->i", k_px, np.linalg.solve(k_xx, k_px.T))
+    var += (h["micro_scale_sd"] or 0.0) ** 2
+    scale = float(np.std(y))
+    assert np.max(np.abs(maps["mean"].ravel() - mean)) <= 1e-6 * scale
+    assert np.max(np.abs(maps["var"].ravel() - var)) <= 1e-6 * h["outputscale"]
+    assert json.loads((out / "status.json").read_text())["samples_used"] == len(y)
+
+
+def test_grid_writes_a_row_per_combination_and_resumes(mission: Path, tmp_path: Path) -> None:
+    """Two kernels: two rows in results.csv and results.json (the mission's own kernel reproduces its
+    checkpoint), a summary printed; a second call keeps both rows."""
+    out = tmp_path / "grid"
+    done = replay(str(mission), "--grid", "gp.kernel=matern32,rbf", "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "2 replay(s) done, 0 kept" in done.stdout
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["gp.kernel"] for r in rows] == ["matern32", "rbf"]
+    assert rows[0]["reproduces_checkpoint"] is True
+    assert "reproduces_checkpoint" not in rows[1]
+    assert all(math.isfinite(r["rmse"]) for r in rows)
+    assert rows[0]["rmse"] != rows[1]["rmse"]
+    assert (out / "results.csv").read_text().splitlines()[0].startswith("run_id,gp.kernel,rmse")
+    assert (out / rows[1]["run_id"] / "map.tif").exists()
+    again = replay(str(mission), "--grid", "gp.kernel=matern32,rbf", "--out", str(out))
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "0 replay(s) done, 2 kept" in again.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "planner.epsilon=0.2"], "only gp.* settings apply"),
+        (["--set", 'gp.kernel="cosine"'], "config error: gp.kernel"),
+        (["--grid", "gp.kernel"], "--grid: 'gp.kernel' is not KEY=V1,V2"),
+    ],
+    ids=["not-gp", "bad-value", "bad-grid"],
+)
+def test_bad_settings_exit_2_with_one_line(
+    mission: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
+    """A key outside [gp], a value the config refuses, a malformed grid: one line, exit 2, nothing written."""
+    done = replay(str(mission), *args, "--out", str(tmp_path / "bad"))
+    assert done.returncode == 2
+    (line,) = done.stderr.strip().splitlines()
+    assert message in line
+    assert not (tmp_path / "bad").exists()
+
+
+def test_a_directory_without_a_mission_is_refused(tmp_path: Path) -> None:
+    """No mission.sqlite: one line naming it, exit 2."""
+    done = replay(str(tmp_path), "--out", str(tmp_path / "out"))
+    assert done.returncode == 2
+    assert "no mission.sqlite here" in done.stderr

@@ -99,7 +99,7 @@ class MissionRecorder:
 
     def _header(self, path: Path | None) -> Header:
         frame = self.frame
-        local_crs = frame.local_crs.to_proj4()
+        local_crs = frame.local_crs.srs  # the PROJ string it was made from (exact, unlike to_proj4)
         output = frame.output_crs
         authority = output.to_authority()
         crs = {

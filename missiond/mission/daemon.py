@@ -221,7 +221,7 @@ class Daemon:
         await wiring.outputs.save(
             belief, self.status, refresh=wiring.aggregator.refresh, bound_s=SAVE_TIMEOUT_S
         )
-        logger.info("final save: record")
+        await wiring.outputs.phase("record")
         close_record(wiring.store, self.status)
         logger.info("map and GP state saved in %s", wiring.state_dir)
 

@@ -46,6 +46,19 @@ SURVEY_METHODS = {
 SAVE_PHASES = ("gp-state.bin", "map.npz", "survey files", "rmse", "status.json")
 """The final save's phases, in order (the daemon adds `record`: the state database's final record)."""
 SURVEY_FILES = ("samples.csv", "map.tif", "map.nc", "track.geojson")
+PAUSE_ENV = "MISSIOND_TEST_SAVE_PAUSE_S"
+"""Tests only: wall seconds each save phase waits after it is logged, so that a test reading the log
+can deliver a signal inside phase k (the loop handles signals while it waits). No `__` in the name: it
+is not a config key."""
+
+
+def phase_pause_s() -> float:
+    """`PAUSE_ENV` as seconds (0 when unset or not a number, at most a minute)."""
+    try:
+        value = float(os.environ.get(PAUSE_ENV, "0"))
+    except ValueError:
+        return 0.0
+    return min(max(value, 0.0), 60.0) if math.isfinite(value) else 0.0
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -114,6 +127,7 @@ class Outputs:
         self.truth = truth
         """The simulated field (None on a real boat: no truth to score the map against)."""
         self.fixes: Fixes | None = None
+        self.pause_s = phase_pause_s()
 
     # -- while the mission runs --------------------------------------------------------------------
 
@@ -157,29 +171,31 @@ class Outputs:
             logger.warning(
                 "final save: the map and survey files took over %.0f s: left as they were", bound_s
             )
-        self.phase("status.json")
+        await self.phase("status.json")
         refresh()
         self.write_status(status)
 
     async def _save_model(self, belief: Belief | None, status: MissionStatus) -> None:
         if belief is None:
-            self.phase("survey files")
+            await self.phase("survey files")
             self.recorder.close()  # nothing learned: samples.csv is all there is
             sync_file(self.state_dir / "samples.csv")
             return
-        self.phase("gp-state.bin")
+        await self.phase("gp-state.bin")
         await asyncio.to_thread(write_atomic, self.state_dir / "gp-state.bin", belief.state)
-        self.phase("map.npz")
+        await self.phase("map.npz")
         data = await asyncio.to_thread(map_npz, belief, self.workspace)
         await asyncio.to_thread(write_atomic, self.state_dir / "map.npz", data)
-        self.phase("survey files")
+        await self.phase("survey files")
         await asyncio.to_thread(self.write_survey, belief, status.samples_used)
-        self.phase("rmse")
+        await self.phase("rmse")
         status.rmse = await asyncio.to_thread(self.rmse, belief)
 
-    def phase(self, name: str) -> None:
+    async def phase(self, name: str) -> None:
         """A phase of the final save begins (logged: an operator, or a test, sees how far it got)."""
         logger.info("final save: %s", name)
+        if self.pause_s > 0.0:
+            await asyncio.sleep(self.pause_s)
 
     def write_status(self, status: MissionStatus) -> None:
         """`status.json`, replaced atomically and on disk (a reader never sees half of it)."""

@@ -35,6 +35,9 @@ class _Outputs:
     def write_status(self, status: MissionStatus) -> None:
         self.saved.append(f"status {status.phase}")
 
+    async def phase(self, name: str) -> None:
+        """Nothing to log."""
+
 
 class _Aggregator:
     def __init__(self, backlog: int = 0) -> None:

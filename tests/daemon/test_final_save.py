@@ -18,11 +18,13 @@ import numpy as np
 import pytest
 
 from missiond.gp import load_state
-from missiond.mission.outputs import SAVE_PHASES
+from missiond.mission.outputs import PAUSE_ENV, SAVE_PHASES
 from tests.daemon.support import Daemon, balanced, children, daemon, eventually, process_name
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
+PAUSED = {PAUSE_ENV: "3"}
+"""Each save phase waits 3 s after it is logged: the signal sent on reading phase k arrives inside it."""
 KEY_HEX = "5a" * 32
 """A GCS signing key given by environment (issue 21: it must not reach any child's environment)."""
 
@@ -70,14 +72,14 @@ async def test_a_sigterm_at_each_phase_of_the_final_save_changes_nothing(tmp_pat
     """Stopped by SIGTERM, then signalled again as the save reaches `phase`: exit 0, files whole,
     `stopped`, every status balanced."""
     state = tmp_path / "state"
-    async with daemon(state, mission__duration_s=3000.0) as (run, _):
+    async with daemon(state, env=PAUSED, mission__duration_s=3000.0) as (run, _):
         await run.wait_status(lambda s: s["gp_updates"] >= 2, timeout_s=120)
         run.signal(signal.SIGTERM)
         await _signal_at(run, phase)
-        code = await run.wait(timeout_s=120.0)
+        code = await run.wait(timeout_s=180.0)
     log = run.log_tail(20000)
     assert code == 0, log
-    assert "signal during the final save" in log or phase == "record", log
+    assert "signal during the final save" in log, log
     saved = _files_whole(state)
     assert saved["phase"] == "stopped"
     assert saved["follower"] == "stopped"
@@ -93,7 +95,7 @@ async def test_a_mission_over_by_time_signalled_in_its_save_is_done_and_no_child
     """Over by time, a SIGTERM during the survey files: `done`, exit 0. The signing key given by environment
     is in no child's /proc/PID/environ (the SITL's and the GP worker's)."""
     state = tmp_path / "state"
-    env = {"MISSIOND_GCS__SIGNING_KEY_HEX": KEY_HEX}
+    env = {"MISSIOND_GCS__SIGNING_KEY_HEX": KEY_HEX, **PAUSED}
     async with daemon(state, env=env, mission__duration_s=60.0) as (run, _):
         await run.wait_status(lambda s: s["gp_updates"] >= 1, timeout_s=120)
         kids = children(run.process.pid)
@@ -106,6 +108,7 @@ async def test_a_mission_over_by_time_signalled_in_its_save_is_done_and_no_child
         await _signal_at(run, "survey files")
         code = await run.wait(timeout_s=240.0)
     assert code == 0, run.log_tail(20000)
+    assert "signal during the final save" in run.log_tail(20000)
     saved = _files_whole(state)
     assert saved["phase"] == "done"
     assert saved["samples_used"] == saved["samples_accepted"] > 0

@@ -20,7 +20,6 @@ from mcap.reader import NonSeekingReader
 
 from missiond.recording.mcap_writer import segment_paths
 
-
 _CUT = (McapError, ValueError, EOFError, struct.error, zstandard.ZstdError)
 """What reading a record cut short raises: a short length, a short body, a chunk that fails its CRC."""
 

@@ -29,8 +29,11 @@ Job = Callable[[], list[Message]]
 
 TICK_S = 0.05
 """How often the idle thread looks at its flush deadline and at newly subscribed viewers."""
-CLOSE_TIMEOUT_S = 10.0
-"""Wall seconds the queue may take to drain at the end of the mission."""
+CLOSE_TIMEOUT_S = 3.0
+"""Wall seconds the queue may take to drain at the end of the mission (inside the daemon's 10 s stop
+budget); what is left then is dropped and counted, and the file closed with its summary."""
+LAST_JOB_S = 5.0
+"""Wall seconds the job running when the drain gave up may take to finish (a map grid takes well under)."""
 
 
 class Recorder:
@@ -125,8 +128,14 @@ class Recorder:
             self._wake.notify()
         self._thread.join(timeout_s)
         if self._thread.is_alive():
+            with self._wake:  # give up on the rest: the thread closes the file after its current job
+                self.dropped += len(self._jobs)
+                self._jobs.clear()
+            logger.warning("recorder: the queue did not drain in %.0f s: the rest is dropped", timeout_s)
+            self._thread.join(LAST_JOB_S)
+        if self._thread.is_alive():
             logger.warning(
-                "recorder: the queue did not drain in %.0f s; the file keeps its chunks", timeout_s
+                "recorder: a job still runs after %.0f s; the file keeps its flushed chunks", LAST_JOB_S
             )
 
     # -- the thread --------------------------------------------------------------------------------

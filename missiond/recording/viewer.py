@@ -8,6 +8,7 @@ client loses its oldest messages (the server's per-client backlog), never the mi
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import threading
 from collections import Counter
@@ -73,6 +74,10 @@ class LiveView:
         )
         self.host = options.host
         self.port = self._server.port
+        if not ipaddress.ip_address(self.host).is_loopback:
+            logger.warning(
+                "live view bound to %s, not loopback: anyone who reaches it sees the mission", self.host
+            )
         logger.info(
             "live view on ws://%s:%d (Foxglove: open docs/foxglove-layout.json)", self.host, self.port
         )

@@ -182,3 +182,27 @@ def test_an_unwritable_recording_leaves_the_mission_without_a_file(tmp_path: Pat
     figures = recorder.figures()
     assert figures["file"] == ""
     assert "recording:" in figures["problems"][0]
+
+
+def test_a_queue_that_does_not_drain_in_time_is_dropped_and_the_file_closed(tmp_path: Path) -> None:
+    """close() is bounded: what is left after the drain's time is counted dropped; the file is whole."""
+    path = tmp_path / "mission.mcap"
+    recorder = _recorder(path)
+
+    def slow(i: int) -> Job:
+        def job() -> list[tuple[str, bytes, int]]:
+            time.sleep(0.2)
+            return [(ch.SAMPLES.name, ch.json_message({"sample_id": i}), i)]
+
+        return job
+
+    for i in range(20):
+        recorder.offer(ch.SAMPLES.name, slow(i))
+    recorder.close(timeout_s=0.3)
+    figures = recorder.figures()
+    written = figures["messages"][ch.SAMPLES.name]
+    assert written + figures["dropped"] == 20
+    assert written <= 5
+    with path.open("rb") as stream:
+        assert make_reader(stream).get_summary() is not None
+    assert [m.json()["sample_id"] for m in iter_recorded(path)] == list(range(written))

@@ -141,12 +141,19 @@ class ZenohBus:
         self.put(key, json.dumps(value, default=float).encode())
 
     async def subscribe(
-        self, key: str, queue_size: int = QUEUE_SIZE, *, keep_newest: bool = False
+        self,
+        key: str,
+        queue_size: int = QUEUE_SIZE,
+        *,
+        keep_newest: bool = False,
+        admit: Callable[[str, bytes], bytes | None] | None = None,
     ) -> AsyncGenerator[Message, None]:
         """`async for message in bus.subscribe("missiond/usv1/**")`: samples as they arrive.
 
         A full queue drops the arriving sample, or with `keep_newest` the oldest queued one (for data
-        where the newest supersedes the rest).
+        where the newest supersedes the rest). `admit(key, payload)` runs on zenoh's thread before the
+        queue: the payload to queue, or None to drop it (so a flood of forged messages never takes the
+        place of a real one in the queue); it must be cheap, thread-safe and never raise.
         """
         loop = asyncio.get_running_loop()
         queue: asyncio.Queue[Message] = asyncio.Queue(queue_size)
@@ -162,8 +169,10 @@ class ZenohBus:
             self.deepest[key] = max(self.deepest[key], queue.qsize())
 
         def on_sample(sample: zenoh.Sample) -> None:  # runs on a zenoh thread
-            message = Message(str(sample.key_expr), sample.payload.to_bytes())
-            loop.call_soon_threadsafe(enqueue, message)
+            sample_key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            admitted = payload if admit is None else admit(sample_key, payload)
+            if admitted is not None:
+                loop.call_soon_threadsafe(enqueue, Message(sample_key, admitted))
 
         subscriber: Any = self.session.declare_subscriber(key, on_sample)
         self._entities.append(subscriber)

@@ -3,13 +3,21 @@
 Three loops under one TaskGroup:
 
 - `_batches`: every `gp.update_period_s` of mission time, commit the accepted samples, take them as one
-  batch (its own id) and put it on `gp/batch`. Batches are never merged: each is learned on its own.
-- `_posteriors`: each reply on `gp/posterior` for a batch in flight marks its samples used, writes the
-  checkpoint (atomically with "these samples are learned"), and restores the newest belief in a thread
-  (the replanner and the `map` query read only that). A failed update puts its samples back.
+  batch (its own id) and put it on `gp/batch`. A worker that is behind learns every batch that has
+  arrived in one update (its reply's `merged_ids`), so it catches up instead of falling behind for good.
+- `_posteriors`: each reply on `gp/posterior` for a batch in flight is checked (the batches it learned
+  are the ones in flight, its sample count is theirs, its state restores into a model) and only then
+  marks its samples used, writes the checkpoint (atomically with "these samples are learned") and
+  becomes the newest belief (the replanner and the `map` query read only that). A failed update puts
+  its samples back; a reply that fails a check restarts the worker from the last good checkpoint.
 - `_supervise`: a worker that died (kill -9) or has not answered within `mission.worker_timeout_s` while
   batches wait is killed and started again from the newest checkpoint; every batch it had not answered is
   sent again (the worker skips ids it has learned, so nothing is learned twice).
+
+Both keys are on the public bus, so both ways are sealed (`missiond.bus.sealed`) under a secret drawn
+for this run and handed to the worker through the spawn pipe. A message that is not sealed, forged or
+replayed is dropped on zenoh's thread before it can take a queue slot, and counted by reason in
+`status.worker_rejected_messages` (the worker's own refusals come in its replies); the mission goes on.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import logging
 import math
 import os
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.process import BaseProcess
@@ -30,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus
+from missiond.bus.sealed import MessageRejectedError, Opener, Sealer, new_secret
 from missiond.clock import Clock
 from missiond.config import MissionConfig
 from missiond.field.types import grid_points
@@ -106,12 +116,20 @@ class Mapper:
         self._flushing = asyncio.Lock()
         self._committing: asyncio.Future[int] | None = None
         self._writing: asyncio.Future[None] | None = None
-        self._restoring: asyncio.Future[Regressor] | None = None
+        self._settling: asyncio.Future[None] | None = None
         self._saved_through = max(0, ledger.next_sample_id - 1)  # on resume: every pending one is saved
         self.ready = asyncio.Event()
         """Set once the current worker has answered (cleared when it is restarted)."""
         self._replied = asyncio.Event()
         self._version = 0
+        self._secret = new_secret()
+        self._sealer = Sealer(self._secret, os.getpid())
+        self._opener = Opener(self._secret)
+        self._rejected: Counter[str] = Counter()
+        self._worker_rejected: dict[int, dict[str, int]] = {}
+        """Each worker's own refusals (cumulative in its replies), by pid."""
+        self._fault: str | None = None
+        """Why the current worker must be restarted (an authentic reply that failed a check)."""
         status.inducing_cap = inducing_cap(config)
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -190,8 +208,8 @@ class Mapper:
             self._replied.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._replied.wait(), remaining)
-        if self._restoring is not None:
-            await asyncio.shield(self._restoring)  # the last reply's belief, not the one before it
+        if self._settling is not None:
+            await asyncio.shield(self._settling)  # the last reply's belief, not the one before it
         return True
 
     # -- batches -----------------------------------------------------------------------------------
@@ -214,7 +232,11 @@ class Mapper:
             self._last_reply_wall = time.monotonic()
         self.status.gp_batches += 1
         self._sent_wall[batch.batch_id] = time.monotonic()
-        self.bus.put(self.keys.gp_batch, encode_batch(batch), must_arrive=True)
+        self._put_batch(batch)
+
+    def _put_batch(self, batch: Batch) -> None:
+        key = self.keys.gp_batch
+        self.bus.put(key, self._sealer.seal(key, encode_batch(batch)), must_arrive=True)
 
     def _resend(self, older_than_s: float = 0.0) -> None:
         """Put in-flight batches on the bus again (those sent more than `older_than_s` ago)."""
@@ -224,25 +246,59 @@ class Mapper:
         for batch in in_flight:
             if now - self._sent_wall[batch.batch_id] >= older_than_s:
                 self._sent_wall[batch.batch_id] = now
-                self.bus.put(self.keys.gp_batch, encode_batch(batch), must_arrive=True)
+                self._put_batch(batch)
 
     # -- replies -----------------------------------------------------------------------------------
 
     async def _posteriors(self) -> None:
         # The newest reply settles every earlier one of its worker, so a backlog keeps only the newest.
-        async for message in self.bus.subscribe(self.keys.gp_posterior, POSTERIOR_QUEUE, keep_newest=True):
+        key = self.keys.gp_posterior
+        queue = POSTERIOR_QUEUE
+        async for message in self.bus.subscribe(key, queue, keep_newest=True, admit=self._admit()):
             try:
                 reply = decode_reply(message.payload)
             except ValueError as exc:
                 logger.warning("ignored a posterior: %s", exc)
+                self._reject("malformed posterior")
                 continue
             await self._take(reply)
+
+    def _admit(self) -> Callable[[str, bytes], bytes | None]:
+        """The check of `gp/posterior` on zenoh's thread: authentic replies of one of our workers pass."""
+        loop = asyncio.get_running_loop()
+
+        def admit(key: str, blob: bytes) -> bytes | None:
+            try:
+                opened = self._opener.open(key, blob)
+            except MessageRejectedError as exc:
+                loop.call_soon_threadsafe(self._reject, exc.reason)
+                return None
+            return opened.payload
+
+        return admit
+
+    def _reject(self, reason: str) -> None:
+        """Count one refused internal message (on the loop's thread)."""
+        self._rejected[reason] += 1
+        count = self._rejected[reason]
+        if count & (count - 1) == 0:  # the 1st, 2nd, 4th, 8th...: a flood must not flood the log too
+            logger.warning("GP channel: refused a message (%s), %d so far", reason, count)
+        self._publish_rejected()
+
+    def _publish_rejected(self) -> None:
+        total = Counter(self._rejected)
+        for counts in self._worker_rejected.values():
+            total.update(counts)
+        self.status.worker_rejected_messages = dict(sorted(total.items()))
 
     async def _take(self, reply: WorkerReply) -> None:
         if reply.pid != self.status.worker_pid:
             # A replaced worker's late reply: the new worker started from the checkpoint taken before
             # it and learns these batches again, so taking this one would learn them twice.
             return
+        if reply.rejected != self._worker_rejected.get(reply.pid, {}):
+            self._worker_rejected[reply.pid] = dict(reply.rejected)
+            self._publish_rejected()
         self.ready.set()
         if self._first_reply_pending:
             self._first_reply_pending = False
@@ -253,12 +309,55 @@ class Mapper:
                 self._resend()  # a new worker: everything it has not learned, now
             return
         if not reply.ok:
-            for failed_id in {*reply.failed_ids, reply.batch_id}:
+            for failed_id in {*reply.failed_ids, *reply.merged_ids, reply.batch_id}:
                 if any(b.batch_id == failed_id for b in self.ledger.in_flight()):
                     self.ledger.failed(failed_id)
                     self.status.gp_updates_failed += 1
             self._replied.set()
             return
+        problem = self._check(reply)
+        if problem == "":
+            return  # a resend's second answer: every batch it learned is settled already
+        model = None
+        if problem is None:
+            try:
+                model = await asyncio.to_thread(load_state, reply.state)
+            except Exception as exc:  # whatever the bytes make the loader raise: never a checkpoint
+                logger.warning("posterior of batch %d does not restore: %r", reply.batch_id, exc)
+                problem = "state does not restore"
+        if model is None:
+            self._refuse(reply, problem or "state does not restore")
+            return
+        # A task of its own: `final_update` waits for it, so the map saved at the end is this batch's.
+        self._settling = asyncio.ensure_future(self._settle(reply, model))
+        await asyncio.shield(self._settling)
+
+    def _check(self, reply: WorkerReply) -> str | None:
+        """Why an authentic `ok` reply cannot become a checkpoint; None if it can, "" if it is a duplicate."""
+        in_flight = {b.batch_id: b for b in self.ledger.in_flight()}
+        merged = reply.merged_ids or [reply.batch_id]
+        if merged[-1] != reply.batch_id:
+            return "batch id not the last learned"
+        awaited = [i for i in merged if i in in_flight]
+        if not awaited:
+            return ""
+        if len(awaited) != len(merged):
+            return "batch ids not awaited"
+        sent = sum(len(in_flight[i].samples) for i in merged)
+        if reply.n_batch != sent:
+            logger.warning(
+                "posterior of batch %d: %d samples, %d were sent", reply.batch_id, reply.n_batch, sent
+            )
+            return "sample count mismatch"
+        return None
+
+    def _refuse(self, reply: WorkerReply, reason: str) -> None:
+        """An authentic reply that fails a check: counted, and its worker restarted from the checkpoint."""
+        logger.warning("GP worker %d: posterior of batch %d refused: %s", reply.pid, reply.batch_id, reason)
+        self._reject(reason)
+        self._fault = reason
+
+    async def _settle(self, reply: WorkerReply, model: Regressor) -> None:
         # The worker learns in id order, so this reply also settles every earlier batch of its lineage
         # whose own reply was lost: the header lists them all. Synchronous: no await in between.
         for failed_id in reply.failed_ids:
@@ -266,10 +365,11 @@ class Mapper:
                 self.ledger.failed(failed_id)
                 self.status.gp_updates_failed += 1
         learned = [b for i in reply.learned_ids if (b := self.ledger.learned(i)) is not None]
-        if not learned:
-            return  # a resend's second answer
         sample_ids = [i for b in learned for i in b.sample_ids]
         self.status.gp_updates += len(learned) - 1  # _count adds this reply's own update
+        if len(reply.merged_ids) > 1:
+            self.status.worker_merged_updates += 1
+            self.status.worker_batches_merged += len(reply.merged_ids)
         self._count(reply)
         logger.debug("batch %d learned in %.3f s (%d samples)", reply.batch_id, reply.seconds, reply.n_batch)
         self._checkpoint = (reply.batch_id, reply.state)
@@ -280,17 +380,10 @@ class Mapper:
             )
         )
         await asyncio.shield(self._writing)
-        # A task of its own: `final_update` waits for it, so the map saved at the end is this batch's.
-        self._restoring = asyncio.ensure_future(self._restore_belief(reply))
-        self._replied.set()
-        model = await asyncio.shield(self._restoring)
-        self.status.mean_entropy_nats = await asyncio.to_thread(self._mean_entropy, model)
-
-    async def _restore_belief(self, reply: WorkerReply) -> Regressor:
-        model = await asyncio.to_thread(load_state, reply.state)
         self._version += 1
         self._set_belief(Belief(model, reply.batch_id, reply.state, self._version))
-        return model
+        self._replied.set()
+        self.status.mean_entropy_nats = await asyncio.to_thread(self._mean_entropy, model)
 
     def _count(self, reply: WorkerReply) -> None:
         self.status.samples_used = self.ledger.used
@@ -324,6 +417,11 @@ class Mapper:
             if process is not None and not process.is_alive():
                 logger.warning("GP worker %s exited (code %s): restarting", process.pid, process.exitcode)
                 await self._restart()
+            elif self._fault is not None:
+                logger.warning(
+                    "GP worker %s: %s: restarting from the checkpoint", self.status.worker_pid, self._fault
+                )
+                await self._restart()
             elif waiting and time.monotonic() - self._last_reply_wall > timeout_s:
                 logger.warning("GP worker stalled for %.1f s: restarting", timeout_s)
                 await self._restart()
@@ -331,6 +429,7 @@ class Mapper:
                 self._resend(older_than_s=RESEND_S)  # the worker is silent: it may have missed some
 
     async def _restart(self) -> None:
+        self._fault = None
         await self._stop_worker()
         self.status.worker_restarts += 1
         await self._start_worker()
@@ -345,6 +444,8 @@ class Mapper:
             checkpoint=self._checkpoint[1] if self._checkpoint else None,
             next_batch_id=in_flight[0].batch_id if in_flight else self.ledger.next_batch_id,
             parent_pid=os.getpid(),
+            secret=self._secret,
+            batch_seq=self._sealer.seq,
             log_level=self.config.logging.level,
             log_format=self.config.logging.format,
             warm_up=warm_up,

@@ -42,7 +42,7 @@ def open_record(
         record = replace(config, gcs=config.gcs.redacted())
         store.set_meta(state="running", version=__version__, config=json.dumps(asdict(record), default=str))
         return ResumePoint()
-    resumed = store.resumed()
+    resumed = store.resumed(restores=state_restores)
     store.set_meta(state="running", resumed_version=__version__)
     used = resumed.checkpoint.samples_used if resumed.checkpoint else 0
     ledger.used = used
@@ -71,6 +71,18 @@ def open_record(
         len(resumed.pending),
     )
     return point
+
+
+def state_restores(state: bytes) -> bool:
+    """The bytes deserialise into a model (a checkpoint that does not is never resumed from)."""
+    from missiond.gp import load_state
+
+    try:
+        load_state(state)
+    except Exception as exc:  # whatever torn or forged bytes make the loader raise
+        logger.debug("state does not restore: %r", exc)
+        return False
+    return True
 
 
 def close_record(store: MissionStore, status: MissionStatus) -> None:

@@ -52,6 +52,12 @@ class MissionStatus:
     worker_restarts: int = 0
     worker_restart_seconds: float = math.nan
     """Wall time from a worker's (re)start to its first reply, the last time it was restarted."""
+    worker_rejected_messages: dict[str, int] = field(default_factory=dict)
+    """`gp/batch` and `gp/posterior` messages refused, by reason (not sealed, bad tag, replayed, ...)."""
+    worker_merged_updates: int = 0
+    """Updates that learned a backlog of more than one batch at once (the worker was behind)."""
+    worker_batches_merged: int = 0
+    """Batches learned in those merged updates."""
     replans: int = 0
     replans_failed: int = 0
     missed_replan_deadlines: int = 0

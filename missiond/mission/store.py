@@ -16,16 +16,19 @@ The class is synchronous and thread-safe (one connection behind a lock); the dae
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from missiond.errors import MissiondError
 from missiond.mission.samples import Sample
+
+logger = logging.getLogger(__name__)
 
 DATABASE = "mission.sqlite"
 KEEP_CHECKPOINTS = 3
@@ -175,26 +178,55 @@ class MissionStore:
 
     def latest_checkpoint(self) -> Checkpoint | None:
         """The newest checkpoint, or None before the first update."""
-        with self._lock:
-            row = self._db.execute(
-                "SELECT batch_id, samples_used, state FROM checkpoints ORDER BY batch_id DESC LIMIT 1"
-            ).fetchone()
-        return None if row is None else Checkpoint(int(row[0]), int(row[1]), bytes(row[2]))
+        checkpoints = self.checkpoints()
+        return checkpoints[0] if checkpoints else None
 
-    def unlearned_samples(self) -> list[Sample]:
-        """Committed samples no checkpoint has learned, in id order."""
+    def checkpoints(self) -> list[Checkpoint]:
+        """Every checkpoint kept, newest first."""
         with self._lock:
             rows = self._db.execute(
-                "SELECT id, t_s, x_m, y_m, value, source FROM samples WHERE batch_id IS NULL ORDER BY id"
+                "SELECT batch_id, samples_used, state FROM checkpoints ORDER BY batch_id DESC"
+            ).fetchall()
+        return [Checkpoint(int(r[0]), int(r[1]), bytes(r[2])) for r in rows]
+
+    def restorable_checkpoint(self, restores: Callable[[bytes], bool]) -> Checkpoint | None:
+        """The newest checkpoint whose state `restores`; each newer one that does not is logged."""
+        for checkpoint in self.checkpoints():
+            if restores(checkpoint.state):
+                return checkpoint
+            logger.warning(
+                "checkpoint of batch %d (%d samples learned) does not restore: resuming from an older one",
+                checkpoint.batch_id,
+                checkpoint.samples_used,
+            )
+        return None
+
+    def unlearned_samples(self, after_batch_id: int | None = None) -> list[Sample]:
+        """Committed samples no checkpoint has learned, in id order.
+
+        With `after_batch_id`, also those learned only by later checkpoints (when a resume starts from
+        an older checkpoint than the newest, the samples of the ones it skips are to learn again).
+        """
+        later = 2**62 if after_batch_id is None else after_batch_id
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id, t_s, x_m, y_m, value, source FROM samples "
+                "WHERE batch_id IS NULL OR batch_id > ? ORDER BY id",
+                (later,),
             ).fetchall()
         return [Sample(int(r[0]), r[1], r[2], r[3], r[4], str(r[5])) for r in rows]
 
-    def resumed(self) -> Resumed:
-        """What a resumed mission starts from: checkpoint, unlearned samples, saved progress."""
+    def resumed(self, restores: Callable[[bytes], bool] | None = None) -> Resumed:
+        """What a resumed mission starts from: checkpoint, unlearned samples, saved progress.
+
+        With `restores`, the checkpoint is the newest whose state restores (a torn or forged one is
+        never resumed from), and the samples of any newer checkpoint are unlearned again.
+        """
         progress = json.loads(self.get_meta("progress") or "{}")
+        checkpoint = self.restorable_checkpoint(restores or (lambda state: True))
         return Resumed(
-            self.latest_checkpoint(),
-            self.unlearned_samples(),
+            checkpoint,
+            self.unlearned_samples(checkpoint.batch_id if checkpoint is not None else 0),
             progress,
             {str(k): int(v) for k, v in progress.get("samples_rejected", {}).items()},
         )

@@ -3,15 +3,23 @@
     daemon --gp/batch {batch_id, x, y}--> worker: update(x, y)
     worker --gp/posterior {header, state}--> daemon
 
-It is its own zenoh session, connected to the daemon's endpoints. Batches carry consecutive ids; the
-worker learns them strictly in id order, each once (a batch that arrives early waits for the ones
-before it). Each reply lists every id its lineage has learned or failed, so one lost reply is settled
-by the next; a resend of a done batch is answered with the newest reply. It starts from the
-checkpoint and the next id its supervisor gives it. An update that fails leaves the model as it was
-and is answered `ok: false`: the daemon puts its samples back. The worker exits when its parent dies
-(it polls the parent pid), so it never outlives the daemon.
+It is its own zenoh session, connected to the daemon's endpoints. Every message both ways is sealed
+(`missiond.bus.sealed`: HMAC-SHA256 under the run's secret, which comes in the `WorkerSpec` through the
+spawn pipe, and a rising sequence number): a batch that is not sealed by the daemon, or is a replay, is
+dropped on zenoh's thread and counted in the next reply's `rejected`.
 
-The wire format is `.npz` bytes (no pickle): easy to read from any zenoh client.
+Batches carry consecutive ids; the worker learns them strictly in id order, each once (a batch that
+arrives early waits for the ones before it). A worker that is behind learns its whole backlog in one
+update: every consecutive batch that has arrived, concatenated (the online bound takes a batch of any
+size, and with fixed hyperparameters and inducing points one update of A + B is exactly A then B), so
+at most the batches of one update wait. Each reply lists the batches its update learned
+(`merged_ids`) and every id its lineage has learned or failed, so one lost reply is settled by the
+next; a resend of a done batch is answered with the newest reply. It starts from the checkpoint and
+the next id its supervisor gives it. An update that fails leaves the model as it was and is answered
+`ok: false`: the daemon puts its samples back. The worker exits when its parent dies (it polls the
+parent pid), so it never outlives the daemon.
+
+The payloads are `.npz` bytes (no pickle), behind the seal's 52-byte header.
 """
 
 from __future__ import annotations
@@ -23,14 +31,18 @@ import json
 import logging
 import os
 import queue
+import threading
 import time
 import zipfile
+from collections import Counter
+from collections.abc import Callable, MutableMapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from missiond.bus.options import ZenohOptions
+from missiond.bus.sealed import MessageRejectedError, Opener, Sealer
 from missiond.mission.samples import Batch
 
 logger = logging.getLogger(__name__)
@@ -44,6 +56,10 @@ RESEND_REPLY_S = 0.5
 """A burst of resends is answered once: the newest reply settles them all."""
 SETTLE_IDS = 256
 """Ids a reply lists (the newest): enough to settle any run of lost replies short of a dead link."""
+INBOX_SIZE = 4096
+"""Authentic batches queued at most (a lost one is resent by the daemon); only sealed ones get in."""
+
+Batches = MutableMapping[int, tuple[NDArray[np.float64], NDArray[np.float64]]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +80,10 @@ class WorkerReply:
     """Every batch this worker has learned since its checkpoint (its state includes them all)."""
     failed_ids: list[int] = dataclasses.field(default_factory=list)
     """Every batch whose update failed in this worker."""
+    merged_ids: list[int] = dataclasses.field(default_factory=list)
+    """The batches this update learned (or failed), in order: more than one when the worker was behind."""
+    rejected: dict[str, int] = dataclasses.field(default_factory=dict)
+    """`gp/batch` messages this worker refused so far, by reason (not sealed, bad tag, replayed, ...)."""
     state: bytes = b""
 
 
@@ -131,6 +151,11 @@ class WorkerSpec:
     checkpoint: bytes | None
     next_batch_id: int
     parent_pid: int
+    """The daemon: the worker exits when it is gone, and takes batches sealed by it alone."""
+    secret: bytes = dataclasses.field(repr=False)
+    """The run's secret (never logged; it comes through the spawn pipe, not argv or the environment)."""
+    batch_seq: int = 0
+    """The daemon's last batch seq before this worker started: those at or below it are replays here."""
     log_level: str = "INFO"
     log_format: str = "text"
     warm_up: bool = False
@@ -154,52 +179,144 @@ def worker_main(spec: WorkerSpec) -> None:
     if spec.warm_up:
         _warm_up(build_regressor(spec.gp))
     regressor = load_state(spec.checkpoint) if spec.checkpoint else build_regressor(spec.gp)
-    inbox: queue.Queue[bytes] = queue.Queue()
-    session: Any = zenoh.open(zenoh_config(spec.zenoh))
-    subscriber: Any = session.declare_subscriber(spec.batch_key, lambda s: inbox.put(s.payload.to_bytes()))
+    inbox = _Inbox(spec)
+    sealer = Sealer(spec.secret, os.getpid())
+    config = zenoh_config(spec.zenoh)
+    # Its one link is to the daemon, whose access control filters what reaches it: its own would refuse
+    # the daemon's puts (a listener does not authenticate to whoever connects to it), measured.
+    config.insert_json5("access_control/enabled", "false")
+    session: Any = zenoh.open(config)
+    subscriber: Any = session.declare_subscriber(spec.batch_key, lambda s: inbox.offer(s.payload.to_bytes()))
     logger.info("GP worker %d up, next batch %d", os.getpid(), spec.next_batch_id)
-    next_id = spec.next_batch_id
-    waiting: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
-    learned: list[int] = []
-    last_resent_s = 0.0
-    failed: list[int] = []
-    last: tuple[int, bytes] | None = None
-    ready = encode_reply(WorkerReply(next_id, ok=True, kind="ready", pid=os.getpid()))
-    heard = False
+
+    def put(reply: bytes, *, block: bool = True) -> None:
+        sealed = sealer.seal(spec.posterior_key, reply)  # sealed at each put: a resend has its own seq
+        if block:
+            session.put(spec.posterior_key, sealed, congestion_control=zenoh.CongestionControl.BLOCK)
+        else:
+            session.put(spec.posterior_key, sealed)
+
     try:
-        while os.getppid() == spec.parent_pid:
-            if not heard:  # until the daemon is heard from, say we are here (a first put may be lost)
-                session.put(spec.posterior_key, ready)
-            try:
-                payload = inbox.get(timeout=READY_PERIOD_S if not heard else POLL_S)
-            except queue.Empty:
-                continue
-            heard = True
+        _serve(spec, regressor, inbox, put)
+    finally:
+        subscriber.undeclare()
+        session.close()
+
+
+class _Inbox:
+    """Batches from zenoh's thread: opened and checked there, so only the daemon's own are queued."""
+
+    def __init__(self, spec: WorkerSpec) -> None:
+        self._key = spec.batch_key
+        self._daemon = spec.parent_pid
+        self._opener = Opener(spec.secret, after={spec.parent_pid: spec.batch_seq})
+        self._lock = threading.Lock()
+        self._rejected: Counter[str] = Counter()
+        self.queue: queue.Queue[bytes] = queue.Queue(INBOX_SIZE)
+
+    def offer(self, blob: bytes) -> None:
+        """Runs on zenoh's thread: queue the payload of an authentic batch, count the rest."""
+        try:
+            opened = self._opener.open(self._key, blob)
+            if opened.sender != self._daemon:
+                raise MessageRejectedError("not the daemon")
+            self.queue.put_nowait(opened.payload)
+        except MessageRejectedError as exc:
+            self.reject(exc.reason)
+        except queue.Full:
+            self.reject("inbox full")
+
+    def reject(self, reason: str) -> None:
+        """Count one refused message."""
+        with self._lock:
+            self._rejected[reason] += 1
+
+    def rejected(self) -> dict[str, int]:
+        """The counts so far."""
+        with self._lock:
+            return dict(self._rejected)
+
+    def take(self, timeout_s: float) -> list[bytes]:
+        """Everything queued (waiting up to `timeout_s` for the first): a backlog is learned at once."""
+        try:
+            taken = [self.queue.get(timeout=timeout_s)]
+        except queue.Empty:
+            return []
+        with contextlib.suppress(queue.Empty):
+            while True:
+                taken.append(self.queue.get_nowait())
+        return taken
+
+
+def _serve(spec: WorkerSpec, regressor: Any, inbox: _Inbox, put: Callable[..., None]) -> None:
+    """Until the parent dies: take batches, learn each backlog in one update, reply."""
+    next_id = spec.next_batch_id
+    waiting: Batches = {}
+    learned: list[int] = []
+    failed: list[int] = []
+    last: bytes | None = None
+    last_resent_s = 0.0
+    heard = False
+    while os.getppid() == spec.parent_pid:
+        if not heard:  # until the daemon is heard from, say we are here (a first put may be lost)
+            ready = WorkerReply(next_id, ok=True, kind="ready", pid=os.getpid(), rejected=inbox.rejected())
+            put(encode_reply(ready), block=False)
+        payloads = inbox.take(READY_PERIOD_S if not heard else POLL_S)
+        if not payloads:
+            continue
+        heard = True
+        resent = False
+        for payload in payloads:
             try:
                 batch_id, x, y = decode_batch(payload)
             except ValueError as exc:
                 logger.warning("worker: %s", exc)
+                inbox.reject("malformed batch")
                 continue
             if batch_id < next_id:  # a resend: the reply was lost; the newest reply settles it too
-                if last is not None and time.monotonic() - last_resent_s >= RESEND_REPLY_S:
-                    session.put(spec.posterior_key, last[1], congestion_control=zenoh.CongestionControl.BLOCK)
-                    last_resent_s = time.monotonic()
-                continue
-            waiting[batch_id] = (x, y)
-            while next_id in waiting:  # strictly in id order: a batch that came early waits its turn
-                x, y = waiting.pop(next_id)
-                outcome = _learn(regressor, next_id, x, y)
-                (learned if outcome.ok else failed).append(next_id)
-                outcome = dataclasses.replace(
-                    outcome, learned_ids=learned[-SETTLE_IDS:], failed_ids=failed[-SETTLE_IDS:]
-                )
-                reply = encode_reply(outcome)
-                last = (next_id, reply)
-                next_id += 1
-                session.put(spec.posterior_key, reply, congestion_control=zenoh.CongestionControl.BLOCK)
-    finally:
-        subscriber.undeclare()
-        session.close()
+                resent = True
+            else:
+                waiting[batch_id] = (x, y)
+        outcome = learn_backlog(regressor, waiting, next_id)
+        if outcome is None:
+            if resent and last is not None and time.monotonic() - last_resent_s >= RESEND_REPLY_S:
+                put(last)
+                last_resent_s = time.monotonic()
+            continue
+        (learned if outcome.ok else failed).extend(outcome.merged_ids)
+        next_id = outcome.merged_ids[-1] + 1
+        outcome = dataclasses.replace(
+            outcome,
+            learned_ids=learned[-SETTLE_IDS:],
+            failed_ids=failed[-SETTLE_IDS:],
+            rejected=inbox.rejected(),
+        )
+        last = encode_reply(outcome)
+        put(last)
+
+
+def backlog(waiting: Batches, next_id: int) -> list[int]:
+    """The consecutive ids from `next_id` that have arrived: what the next update learns."""
+    ids: list[int] = []
+    while next_id + len(ids) in waiting:
+        ids.append(next_id + len(ids))
+    return ids
+
+
+def learn_backlog(regressor: Any, waiting: Batches, next_id: int) -> WorkerReply | None:
+    """Learn every batch of the backlog from `next_id` in one update (taking them out of `waiting`).
+
+    None when batch `next_id` has not arrived. The reply's `batch_id` is the last batch learned.
+    """
+    ids = backlog(waiting, next_id)
+    if not ids:
+        return None
+    parts = [waiting.pop(i) for i in ids]
+    x = np.concatenate([p[0] for p in parts]).reshape(-1, 2)
+    y = np.concatenate([p[1] for p in parts])
+    if len(ids) > 1:
+        logger.info("worker behind: batches %d-%d (%d samples) in one update", ids[0], ids[-1], len(y))
+    return dataclasses.replace(_learn(regressor, ids[-1], x, y), merged_ids=ids)
 
 
 def _warm_up(regressor: Any) -> None:

@@ -6,7 +6,10 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
+
 from missiond.config import MissionConfig
+from missiond.gp import StreamingSGP, StreamingSGPOptions
 from missiond.mission.resume import ResumePoint, close_record, open_record
 from missiond.mission.samples import Sample, SampleLedger, Validator
 from missiond.mission.status import MissionStatus
@@ -18,6 +21,13 @@ KEY = "cd" * 32
 
 def _ledger() -> SampleLedger:
     return SampleLedger(Validator((0.0, 0.0, 100.0, 100.0), (-50.0, 50.0), fix_max_age_s=2.0))
+
+
+def _model_state() -> bytes:
+    """A real posterior's bytes (three samples learned)."""
+    gp = StreamingSGP(StreamingSGPOptions())
+    gp.update(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 1.0]]), np.array([0.5, 0.4, 0.6]))
+    return gp.state_bytes()
 
 
 def _config() -> MissionConfig:
@@ -44,14 +54,15 @@ def test_resume_restores_the_counters_the_checkpoint_and_the_unlearned_samples(t
     store = MissionStore.open(tmp_path, resume=False)
     open_record(store, _config(), _ledger(), MissionStatus("usv1"), resume=False)
     store.add_samples([Sample(i, float(i), 1.0, 2.0, 0.5, "a") for i in range(1, 8)])
-    store.checkpoint(2, [1, 2, 3], 3, b"posterior-2")
+    state = _model_state()  # a resume takes only a checkpoint that restores
+    store.checkpoint(2, [1, 2, 3], 3, state)
     store.save_progress({"mission_time_s": 120.0, "travelled_m": 80.0, "samples_rejected": {"stale fix": 2}})
     store.close()
 
     reopened = MissionStore.open(tmp_path, resume=True)
     ledger, status = _ledger(), MissionStatus("usv1")
     point = open_record(reopened, _config(), ledger, status, resume=True)
-    assert point == ResumePoint((2, b"posterior-2"), 120.0, 80.0)
+    assert point == ResumePoint((2, state), 120.0, 80.0)
     assert (ledger.used, ledger.pending, ledger.rejected_total) == (3, 4, 2)
     assert ledger.balanced()
     assert ledger.next_batch_id == 3

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
+from missiond.bus.sealed import Opener, Sealer, new_secret
 from missiond.config import load_config
 from missiond.mission.samples import Batch, Sample
 from missiond.mission.worker import WorkerReply, WorkerSpec, decode_reply, encode_batch, worker_main
@@ -34,8 +35,11 @@ def _batch(batch_id: int, n: int, *, value: float | None = None) -> Batch:
 
 
 async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() -> None:
-    """An early batch waits for its predecessor; a resend is answered; a failed update says so."""
+    """An early batch waits for its predecessor and both are learned in one update; a resend is
+    answered; a failed update says so; unsealed, forged and replayed batches are refused and counted."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    secret = new_secret()
+    daemon = Sealer(secret, os.getpid())
     spec = WorkerSpec(
         gp=load_config(None).gp,
         zenoh=ZenohOptions(listen=[], connect=[endpoint]),
@@ -44,14 +48,23 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
         checkpoint=None,
         next_batch_id=1,
         parent_pid=os.getpid(),
+        secret=secret,
     )
+    assert secret.hex() not in repr(spec)
     replies: asyncio.Queue[WorkerReply] = asyncio.Queue()
+    opener = Opener(secret)
     process = multiprocessing.get_context("spawn").Process(target=worker_main, args=(spec,), daemon=True)
     async with ZenohBus(ZenohOptions(listen=[endpoint])) as bus:
 
+        def put(batch: Batch) -> bytes:
+            sealed = daemon.seal(KEYS.gp_batch, encode_batch(batch))
+            bus.put(KEYS.gp_batch, sealed, must_arrive=True)
+            return sealed
+
         async def listen() -> None:
             async for message in bus.subscribe(KEYS.gp_posterior):
-                await replies.put(decode_reply(message.payload))
+                opened = opener.open(message.key, message.payload)  # a reply that is not sealed fails here
+                await replies.put(decode_reply(opened.payload))
 
         listener = asyncio.create_task(listen())
         await asyncio.to_thread(process.start)
@@ -68,25 +81,29 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
             ours = os.getpriority(os.PRIO_PROCESS, 0)
             assert process.pid is not None
             assert os.getpriority(os.PRIO_PROCESS, process.pid) == min(ours + 10, 19)
-            bus.put(KEYS.gp_batch, encode_batch(_batch(2, 30)), must_arrive=True)
-            bus.put(KEYS.gp_batch, encode_batch(_batch(1, 30)), must_arrive=True)
-            first, second = await next_batch_reply(), await next_batch_reply()
-            assert (first.batch_id, second.batch_id) == (1, 2)
-            assert (first.ok, second.ok) == (True, True)
-            assert second.learned_ids == [1, 2]
-            assert second.n_batch == 30
-            assert second.state
+            put(_batch(2, 30))
+            first_sealed = put(_batch(1, 30))
+            both = await next_batch_reply()  # batch 2 waited for 1: the backlog is one update
+            assert (both.batch_id, both.ok, both.merged_ids, both.learned_ids) == (2, True, [1, 2], [1, 2])
+            assert both.n_batch == 60
+            assert both.state
 
-            bus.put(KEYS.gp_batch, encode_batch(_batch(1, 30)), must_arrive=True)  # a resend
+            put(_batch(1, 30))  # a resend
             again = await next_batch_reply()
             assert (again.batch_id, again.learned_ids) == (2, [1, 2])
 
-            bus.put(KEYS.gp_batch, encode_batch(_batch(3, 30, value=float("nan"))), must_arrive=True)
+            put(_batch(3, 30, value=float("nan")))
             failed = await next_batch_reply()
-            assert (failed.batch_id, failed.ok, failed.failed_ids) == (3, False, [3])
+            assert (failed.batch_id, failed.ok, failed.failed_ids, failed.merged_ids) == (3, False, [3], [3])
             assert failed.error
+            forged = Sealer(new_secret(), os.getpid(), seq=10**6)
             bus.put(KEYS.gp_batch, b"garbage", must_arrive=True)
-            bus.put(KEYS.gp_batch, encode_batch(_batch(4, 20)), must_arrive=True)
+            bus.put(KEYS.gp_batch, daemon.seal(KEYS.gp_batch, b"garbage"), must_arrive=True)  # ours, broken
+            bus.put(KEYS.gp_batch, encode_batch(_batch(4, 50, value=99.0)), must_arrive=True)  # unsealed
+            bus.put(KEYS.gp_batch, forged.seal(KEYS.gp_batch, encode_batch(_batch(4, 50))), must_arrive=True)
+            bus.put(KEYS.gp_batch, first_sealed, must_arrive=True)  # a real one, replayed
+            bus.put(KEYS.gp_batch, daemon.seal("elsewhere", encode_batch(_batch(4, 50))), must_arrive=True)
+            put(_batch(4, 20))
             fourth = await next_batch_reply()
             assert (fourth.batch_id, fourth.ok, fourth.learned_ids, fourth.failed_ids) == (
                 4,
@@ -94,6 +111,13 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
                 [1, 2, 4],
                 [3],
             )
+            assert fourth.n_batch == 20  # none of the refused ones was learned
+            assert fourth.rejected == {
+                "not sealed": 2,
+                "bad tag": 2,
+                "replayed": 1,
+                "malformed batch": 1,
+            }
         finally:
             listener.cancel()
             process.kill()

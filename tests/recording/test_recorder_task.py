@@ -92,6 +92,7 @@ async def test_hooks_record_samples_maps_routes_and_events_with_the_frame(tmp_pa
         ch.PLAN.name,
         ch.ROUTE_GEO.name,
         ch.EVENTS.name,
+        ch.STATUS.name,  # the last status, at the end
     }
     assert messages[ch.SAMPLES.name].json()["value"] == 1.25
     assert messages[ch.POSTERIOR.name].json()["batch_id"] == 3

@@ -18,9 +18,10 @@ import json
 import logging
 import math
 import os
+import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,6 +60,42 @@ def phase_pause_s() -> float:
     except ValueError:
         return 0.0
     return min(max(value, 0.0), 60.0) if math.isfinite(value) else 0.0
+
+
+T = TypeVar("T")
+
+
+async def off_loop(function: Callable[..., T], *args: Any) -> T:
+    """`function(*args)` in a daemon thread of its own, awaited.
+
+    Not `asyncio.to_thread`: the default executor's threads are joined when the loop closes and the
+    interpreter exits, so a write that outlived the save's bound would hold the exit for as long as it
+    takes. A daemon thread is abandoned at exit (its temporary file is left; the file it would have
+    replaced stays whole).
+    """
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[T] = loop.create_future()
+
+    def settle(result: T | None, error: BaseException | None) -> None:
+        if done.done():  # the save's bound cancelled the wait
+            return
+        if error is not None:
+            done.set_exception(error)
+        else:
+            done.set_result(result)  # type: ignore[arg-type]
+
+    def work() -> None:
+        try:
+            outcome: tuple[T | None, BaseException | None] = (function(*args), None)
+        except Exception as exc:  # handed to the awaiting task, which decides
+            outcome = (None, exc)
+        try:
+            loop.call_soon_threadsafe(settle, *outcome)
+        except RuntimeError:  # the loop has closed: nobody waits any longer
+            return
+
+    threading.Thread(target=work, name="missiond-save", daemon=True).start()
+    return await done
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -182,14 +219,14 @@ class Outputs:
             sync_file(self.state_dir / "samples.csv")
             return
         await self.phase("gp-state.bin")
-        await asyncio.to_thread(write_atomic, self.state_dir / "gp-state.bin", belief.state)
+        await off_loop(write_atomic, self.state_dir / "gp-state.bin", belief.state)
         await self.phase("map.npz")
-        data = await asyncio.to_thread(map_npz, belief, self.workspace)
-        await asyncio.to_thread(write_atomic, self.state_dir / "map.npz", data)
+        data = await off_loop(map_npz, belief, self.workspace)
+        await off_loop(write_atomic, self.state_dir / "map.npz", data)
         await self.phase("survey files")
-        await asyncio.to_thread(self.write_survey, belief, status.samples_used)
+        await off_loop(self.write_survey, belief, status.samples_used)
         await self.phase("rmse")
-        status.rmse = await asyncio.to_thread(self.rmse, belief)
+        status.rmse = await off_loop(self.rmse, belief)
 
     async def phase(self, name: str) -> None:
         """A phase of the final save begins (logged: an operator, or a test, sees how far it got)."""

@@ -21,7 +21,9 @@ from missiond.gp import load_state
 from missiond.mission.outputs import PAUSE_ENV, SAVE_PHASES
 from tests.daemon.support import Daemon, balanced, children, daemon, eventually, process_name
 
-pytestmark = [pytest.mark.network, pytest.mark.slow]
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(900)]
+STARTED_S = 400.0
+"""Wall seconds for a daemon to learn its first batch: generous, a loaded 2-core machine takes minutes."""
 
 PAUSED = {PAUSE_ENV: "3"}
 """Each save phase waits 3 s after it is logged: the signal sent on reading phase k arrives inside it."""
@@ -62,7 +64,7 @@ def _files_whole(state: Path) -> dict[str, Any]:
 
 
 async def _signal_at(run: Daemon, phase: str) -> None:
-    await eventually(f"final save reaches {phase}", lambda: _saw(run, phase), timeout_s=180)
+    await eventually(f"final save reaches {phase}", lambda: _saw(run, phase), timeout_s=300)
     if run.process.returncode is None:
         run.signal(signal.SIGTERM)
 
@@ -73,7 +75,7 @@ async def test_a_sigterm_at_each_phase_of_the_final_save_changes_nothing(tmp_pat
     `stopped`, every status balanced."""
     state = tmp_path / "state"
     async with daemon(state, env=PAUSED, mission__duration_s=3000.0) as (run, _):
-        await run.wait_status(lambda s: s["gp_updates"] >= 2, timeout_s=120)
+        await run.wait_status(lambda s: s["gp_updates"] >= 1, timeout_s=STARTED_S)
         run.signal(signal.SIGTERM)
         await _signal_at(run, phase)
         code = await run.wait(timeout_s=180.0)
@@ -97,7 +99,7 @@ async def test_a_mission_over_by_time_signalled_in_its_save_is_done_and_no_child
     state = tmp_path / "state"
     env = {"MISSIOND_GCS__SIGNING_KEY_HEX": KEY_HEX, **PAUSED}
     async with daemon(state, env=env, mission__duration_s=60.0) as (run, _):
-        await run.wait_status(lambda s: s["gp_updates"] >= 1, timeout_s=120)
+        await run.wait_status(lambda s: s["gp_updates"] >= 1, timeout_s=STARTED_S)
         kids = children(run.process.pid)
         names = {process_name(pid) for pid in kids}
         assert {"missiond-sitl", "missiond-gp"} <= names, names
@@ -121,7 +123,9 @@ async def test_the_status_a_second_signal_leaves_is_one_snapshot(tmp_path: Path)
     `following`."""
     state = tmp_path / "state"
     async with daemon(state, mission__duration_s=3000.0) as (run, _):
-        await run.wait_status(lambda s: s["gp_updates"] >= 2 and s["samples_pending"] > 0, timeout_s=120)
+        await run.wait_status(
+            lambda s: s["gp_updates"] >= 1 and s["samples_pending"] > 0, timeout_s=STARTED_S
+        )
         run.signal(signal.SIGTERM)
         await asyncio.sleep(0.05)
         run.signal(signal.SIGTERM)

@@ -59,7 +59,7 @@ def parse_sensor_payload(payload: bytes, now_s: float, frame: LocalFrame | None,
         raise PayloadError("oversized payload", f"{len(payload)} bytes > {max_bytes}")
     try:
         body: Any = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+    except (ValueError, RecursionError) as exc:  # ValueError: also an integer of over 4,300 digits
         raise PayloadError("malformed payload", f"not JSON: {exc}") from None
     if not isinstance(body, dict):
         raise PayloadError("malformed payload", "not a JSON object")

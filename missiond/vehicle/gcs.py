@@ -213,6 +213,11 @@ class GcsLink:
         """The route offered for download (local x/y metres)."""
         return list(self._route)
 
+    @property
+    def transport(self) -> MavlinkTransport:
+        """The transport of the GCS endpoint (signed when `signing_key_hex` is set)."""
+        return self._transport
+
     def commands(self) -> AsyncIterator[GcsCommand]:
         """The operator's pause, resume and abort, from now on; answer each with `command.reply(result)`."""
         return self._commands.subscribe()

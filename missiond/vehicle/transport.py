@@ -234,18 +234,25 @@ class MavlinkTransport:
             return False
         if not data:
             return False
+        self.receive(data, datagram=self._datagrams)
+        return True
+
+    def receive(self, data: bytes, *, datagram: bool) -> None:
+        """Parse bytes as read from the connection and hand every message (or BAD_DATA) to `on_message`.
+
+        A `datagram` is parsed on its own: what is left of a partial packet at its end is BAD_DATA.
+        """
         try:
             messages = self.mav.parse_buffer(bytearray(data)) or []
         except _PARSE_ERRORS as exc:  # robust parsing catches most; a malformed payload can still escape
             messages = [mavlink2.MAVLink_bad_data(bytearray(data), f"unparsable: {exc}")]
-        if self._datagrams and self.mav.buf_len() > 0:
+        if datagram and self.mav.buf_len() > 0:
             messages.append(
                 mavlink2.MAVLink_bad_data(self.mav.buf[self.mav.buf_index :], "truncated datagram")
             )
             self._reset_parser()
         for message in messages:
             self._on_message(message)
-        return True
 
     def _reset_parser(self) -> None:
         """Forget a partial packet: over UDP a packet never spans datagrams, so what is left is garbage."""

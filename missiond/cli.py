@@ -166,6 +166,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     from missiond.mission.preflight import preflight
 
     preflight(config)  # before the mission's imports: a bad config costs no torch, zenoh or child process
+    from missiond.launcher import limit_heap_growth
+
+    limit_heap_growth()  # before the first large block: freed memory goes back (see the function)
     from missiond.mission import run_mission
     from missiond.mission.store import StateDirError
 

@@ -75,10 +75,47 @@ def _set_name(name: str) -> None:
             return
 
 
+_M_MMAP_THRESHOLD = -3
+_M_ARENA_MAX = -8
+MMAP_THRESHOLD_BYTES = 256 * 1024
+"""Blocks from this size are mapped on their own and unmapped when freed (glibc's mallopt)."""
+ARENA_MAX = 4
+
+
+def limit_heap_growth() -> bool:
+    """Keep freed memory from staying resident (glibc); False where mallopt is not available.
+
+    glibc raises its mmap threshold to the size of each large block freed (up to 32 MB), so torch's
+    per-chunk temporaries of a prediction (a few MB each) then come from the heap, where the small
+    arrays kept between them pin the freed space: resident memory grew with every map render and
+    posterior. A fixed threshold maps each large block on its own and returns it when freed; fewer
+    arenas keep the threads (zenoh's, the executors') from fragmenting one heap each.
+    """
+    libc = _libc()
+    if libc is None:
+        return False
+    try:
+        mapped = int(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) == 1
+        return int(libc.mallopt(_M_ARENA_MAX, ARENA_MAX)) == 1 and mapped
+    except AttributeError:  # not glibc
+        return False
+
+
+def trim_heap() -> None:
+    """Give the heap's free pages back to the system now (glibc's malloc_trim); nothing elsewhere."""
+    libc = _libc()
+    if libc is not None:
+        try:
+            libc.malloc_trim(0)
+        except AttributeError:
+            return
+
+
 def enter_child(setup: ChildSetup) -> None:
     """The child's first steps: logging, its name, and death with its parent (exit now if it is gone)."""
     from missiond.logs import configure_logging
 
+    limit_heap_growth()
     configure_logging(setup.log_level, "json" if setup.log_format == "json" else "text")
     _set_name(setup.name)
     die_with_parent(setup.parent_pid)

@@ -38,7 +38,12 @@ def client_options(base: ZenohOptions, connect: str | None) -> ZenohOptions:
     if not targets:
         raise ClientError("no endpoint to reach the daemon: pass --connect tcp/HOST:PORT")
     return ZenohOptions(
-        mode="peer", listen=[], connect=targets, key_prefix=base.key_prefix, config_file=base.config_file
+        mode="peer",
+        listen=[],
+        connect=targets,
+        key_prefix=base.key_prefix,
+        config_file=base.config_file,
+        map_timeout_s=base.map_timeout_s,
     )
 
 
@@ -58,13 +63,21 @@ def _session(options: ZenohOptions) -> Iterator[Any]:
         session.close()
 
 
-def _ask(session: Any, selector: str, payload: bytes | None = None) -> list[tuple[str, bytes]]:
-    """(key, payload) of each successful reply; ClientError on an error reply or none by the deadline."""
+def _ask(
+    session: Any, selector: str, payload: bytes | None = None, *, wait_s: float = 0.5
+) -> list[tuple[str, bytes]]:
+    """(key, payload) of each successful reply; ClientError on an error reply or none by the deadline.
+
+    Each try waits `wait_s` at most for its replies (a reached daemon that takes longer, a large map,
+    is asked with a `wait_s` as long as the daemon's own bound).
+    """
     from missiond.bus.zenoh_bus import query_blocking
 
-    deadline = time.monotonic() + QUERY_TIMEOUT_S
+    deadline = time.monotonic() + max(QUERY_TIMEOUT_S, wait_s)
     while True:  # a fresh session may take a moment to reach its peer: ask until the deadline
-        replies = query_blocking(session, selector, max(0.2, min(0.5, deadline - time.monotonic())), payload)
+        replies = query_blocking(
+            session, selector, max(0.2, min(wait_s, deadline - time.monotonic())), payload
+        )
         errors = [r for r in replies if not r.ok]
         if errors:
             raise ClientError(f"{selector}: {errors[0].payload.decode(errors='replace')}")
@@ -85,7 +98,9 @@ def fetch_map(options: ZenohOptions, vehicle: str, res: int, layer: str) -> tupl
     """The map's `.npz` bytes and the path (waypoints, track) of one vehicle."""
     prefix = f"{options.key_prefix}/{vehicle}"
     with _session(options) as session:
-        [(_, grid)] = _ask(session, f"{prefix}/map?res={res};layer={layer};format=npz")[:1]
+        _ask(session, f"{prefix}/status")  # reached within QUERY_TIMEOUT_S; the map may take longer
+        wait_s = options.map_timeout_s + 5.0  # the daemon answers or refuses within map_timeout_s
+        [(_, grid)] = _ask(session, f"{prefix}/map?res={res};layer={layer};format=npz", wait_s=wait_s)[:1]
         try:
             path = json.loads(_ask(session, f"{prefix}/path")[0][1])
         except ClientError:

@@ -26,6 +26,15 @@ class ZenohOptions(Options):
     config_file: str = option("", doc="a zenoh JSON5 config to start from (mode/listen/connect win)")
     allow_commands: bool = option(False, doc="serve the `cmd` queryable (pause, resume, abort)")
     max_payload_bytes: int = option(1024, 64, 1_000_000, doc="largest `sensor` payload taken")
+    map_max_bytes: int = option(
+        128_000_000, 10_000, 2_000_000_000, doc="largest `map` reply; a larger one is refused with reply_err"
+    )
+    map_timeout_s: float = option(
+        60.0, 1.0, 3600.0, doc="wall seconds a `map` render may take; a slower one is stopped and refused"
+    )
+    map_heavy_cells: int = option(
+        40_000, 4, 1_000_000, doc="`map` grids of more cells render in a child process, one at a time"
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()

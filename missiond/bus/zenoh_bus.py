@@ -5,17 +5,19 @@ event loop with `call_soon_threadsafe` into a bounded queue; when a slow consume
 the newest sample is dropped and counted per subscription (`dropped`), so a flood can never grow memory.
 Blocking calls (`open`, `get`, `close`) run in a worker thread so the loop never stalls.
 
-Queries are served two ways: `serve` answers on zenoh's thread from a cheap, thread-safe function (the
-map from the newest posterior, the status), `serve_async` hands the query to the loop and replies when a
-coroutine is done (commands that drive the boat). A handler that raises `QueryRejectedError` answers with
-`reply_err` and the reason; the daemon carries on.
+Queries are served three ways: `serve` answers on zenoh's thread from a cheap, thread-safe function (the
+status), `serve_in_thread` on threads of the bus from one that may take seconds (the map), `serve_async`
+hands the query to the loop and replies when a coroutine is done (commands that drive the boat). A
+handler that raises `QueryRejectedError` answers with `reply_err` and the reason; the daemon carries on.
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 import logging
+import threading
 from collections import Counter
 from collections.abc import AsyncGenerator, Awaitable, Callable
 from dataclasses import dataclass
@@ -94,6 +96,8 @@ class ZenohBus:
         self.deepest: Counter[str] = Counter()
         """The deepest each subscription's queue has been."""
         self.queries_rejected = 0
+        self._pools: list[concurrent.futures.ThreadPoolExecutor] = []
+        """The threads of `serve_in_thread`, shut down with the session."""
 
     async def __aenter__(self) -> Self:
         if self._session is not None:
@@ -115,6 +119,9 @@ class ZenohBus:
         for entity in reversed(self._entities):
             entity.undeclare()
         self._entities.clear()
+        for pool in self._pools:
+            pool.shutdown(wait=False, cancel_futures=True)  # an answer in flight finishes on its own
+        self._pools.clear()
         if session is not None:
             await asyncio.to_thread(session.close)
 
@@ -206,6 +213,48 @@ class ZenohBus:
                 return
             if payload is not None:
                 query.reply(key, payload)
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def serve_in_thread(
+        self, key: str, answer: Callable[[Request], bytes | None], *, threads: int = 2, pending: int = 8
+    ) -> None:
+        """Like `serve`, but `answer` runs on one of `threads` threads of the bus, never on zenoh's.
+
+        For answers that may take seconds (a large map): on zenoh's thread they would hold every message
+        behind them on that link. Past `pending` queries waiting, a query is refused with `reply_err`.
+        """
+        pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix=f"zenoh {key}")
+        self._pools.append(pool)
+        waiting = threading.BoundedSemaphore(pending)
+
+        def respond(query: zenoh.Query, request: Request) -> None:
+            try:
+                payload = answer(request)
+                if payload is not None:
+                    query.reply(key, payload)
+            except QueryRejectedError as exc:
+                self.queries_rejected += 1
+                query.reply_err(exc.reason.encode())
+            except Exception:  # a failing answer must not end the thread
+                logger.exception("queryable %s failed", key)
+                query.reply_err(b"internal error")
+            finally:
+                waiting.release()
+                query.drop()  # type: ignore[no-untyped-call]
+
+        def on_query(query: zenoh.Query) -> None:
+            request = self._request(query)
+            if request is None:
+                return
+            if not waiting.acquire(blocking=False):
+                self.queries_rejected += 1
+                query.reply_err(f"busy: {pending} queries on {key} are waiting: ask again".encode())
+                return
+            try:
+                pool.submit(respond, query, request)
+            except RuntimeError:  # the bus is closing
+                waiting.release()
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 

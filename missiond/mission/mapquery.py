@@ -10,6 +10,12 @@
 
 Parameters are separated by `;` (zenoh's form) or `&`. Anything else is a `MapSelectorError` naming the
 parameter, which the bus answers with `reply_err`.
+
+Replies are bounded (`zenoh.map_*`, `MapLimits`): a reply over `map_max_bytes` is refused, before
+predicting when its least size is already over; grids of more than `map_heavy_cells` cells are predicted
+and encoded in a child process (`map_render.MapRenderer`), off the daemon's GIL, one at a time (a query
+for another heavy grid meanwhile is refused as busy, one for the same grid waits for it), and stopped past
+`map_timeout_s`. Each refusal is a `MapLimitError` naming the option.
 """
 
 from __future__ import annotations
@@ -18,27 +24,72 @@ import io
 import json
 import math
 import threading
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from missiond.bus.options import ZenohOptions
 from missiond.errors import MissiondError
 from missiond.field.types import Bounds
 from missiond.gp import Regressor
 from missiond.planning.entropy import entropy_from_variance
 from missiond.planning.workspace import Workspace
 
+if TYPE_CHECKING:
+    from missiond.mission.map_render import MapRenderer
+
 Layer = Literal["mean", "var", "entropy"]
 LAYERS: tuple[Layer, ...] = ("mean", "var", "entropy")
 MAX_SELECTOR = 512
 RENDER_WAIT_S = 5.0
 RES_RANGE = (2, 1000)
+JOIN_MARGIN_S = 5.0
+"""Seconds past `map_timeout_s` a query waits for the same grid's render (the renderer stops it by then)."""
 
 
-class MapSelectorError(MissiondError, ValueError):
+class MapQueryError(MissiondError):
+    """A `map` query the daemon refuses; the message says why (the bus answers with `reply_err`)."""
+
+
+class MapSelectorError(MapQueryError, ValueError):
     """A malformed `map` selector; the message names the parameter."""
+
+
+class MapLimitError(MapQueryError):
+    """A reply past a `zenoh.map_*` bound (bytes, time, one heavy render at a time); names the option."""
+
+
+@dataclass(frozen=True)
+class MapLimits:
+    """The `zenoh.map_*` bounds of a reply."""
+
+    max_bytes: int = 128_000_000
+    timeout_s: float = 60.0
+    heavy_cells: int = 40_000
+    """Grids of more cells are rendered in the child process."""
+
+    @classmethod
+    def of(cls, options: ZenohOptions) -> MapLimits:
+        """The bounds the `[zenoh]` table sets."""
+        return cls(options.map_max_bytes, options.map_timeout_s, options.map_heavy_cells)
+
+
+class Posterior(Protocol):
+    """What a map is rendered from (a `mapper.Belief`): the model, its state bytes, its version."""
+
+    @property
+    def model(self) -> Regressor:
+        """The restored posterior (small grids are predicted on it here)."""
+
+    @property
+    def state(self) -> bytes:
+        """Its `state_bytes()` (what the renderer's process restores)."""
+
+    @property
+    def version(self) -> int:
+        """Rises with each posterior (what caches are keyed by)."""
 
 
 @dataclass(frozen=True)
@@ -150,20 +201,141 @@ def map_grid(workspace: Workspace, request: MapRequest) -> MapGrid:
     return MapGrid(x_m, y_m, points, free)
 
 
-class MapServer:
-    """Answers map requests from a model; the grids (and their free masks) are cached per selector."""
+def least_bytes(request: MapRequest) -> int:
+    """A lower bound of the reply's size, known before predicting.
 
-    def __init__(self, workspace: Workspace, cache_size: int = 16) -> None:
+    `.npz` holds 8 bytes a value and 1 a free cell; JSON at least 5 characters a value (`0.0, `) and 6
+    a free cell (`true, `).
+    """
+    cells = request.res * request.res
+    if request.format == "npz":
+        return cells * (8 * len(request.layers) + 1) + 16 * request.res
+    return cells * (5 * len(request.layers) + 6)
+
+
+def check_size(size_bytes: int, limits: MapLimits, *, least: bool = False) -> None:
+    """MapLimitError when a reply of `size_bytes` (`least`: at least that) is over `map_max_bytes`."""
+    if size_bytes > limits.max_bytes:
+        size = f"at least {size_bytes:,}" if least else f"{size_bytes:,}"
+        raise MapLimitError(
+            f"map reply of {size} bytes is over zenoh.map_max_bytes = {limits.max_bytes:,}:"
+            " ask for a smaller res, one layer or a bbox"
+        )
+
+
+def describe(request: MapRequest) -> str:
+    """A short name of a request, for messages."""
+    layers = "all" if request.layers == LAYERS else ",".join(request.layers)
+    return f"res={request.res} layer={layers} format={request.format}"
+
+
+@dataclass
+class _HeavyRender:
+    """One heavy render in flight: the queries for the same grid wait on `done`."""
+
+    request: MapRequest
+    version: int
+    done: threading.Event = field(default_factory=threading.Event)
+    body: bytes | None = None
+    error: MapQueryError | None = None
+
+
+class MapServer:
+    """Answers map requests from a model; the grids (and their free masks) are cached per selector.
+
+    `answer` is the query's entry point: it applies the `MapLimits`, renders small grids here (`render`,
+    cached per posterior) and heavy ones in the child process, one at a time.
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        cache_size: int = 16,
+        *,
+        limits: MapLimits | None = None,
+        renderer: MapRenderer | None = None,
+    ) -> None:
         self.workspace = workspace
+        self.limits = limits or MapLimits()
+        self._renderer = renderer
         self._grids: dict[tuple[int, tuple[float, float, float, float] | None], MapGrid] = {}
         self._cache_size = cache_size
-        self._lock = threading.Lock()  # queries are answered on several zenoh threads at once
+        self._lock = threading.Lock()  # queries are answered on several threads at once
         self._version: int | None = None
         self._rendered: dict[MapRequest, bytes] = {}
         self._rendering: dict[MapRequest, threading.Event] = {}
         """Renders in progress: one prediction per selector and posterior, however many ask at once."""
         self._previous: dict[MapRequest, bytes] = {}
         """The last render of each selector from an older posterior: the answer while the new one renders."""
+        self._heavy: _HeavyRender | None = None
+        self._heavy_kept: tuple[MapRequest, int, bytes] | None = None
+        """The last heavy reply, for the same query again on the same posterior (dropped on the next)."""
+        self.refused = 0
+
+    @property
+    def renderer(self) -> MapRenderer:
+        """The child process of heavy renders (started at the first heavy query)."""
+        if self._renderer is None:
+            from missiond.mission.map_render import MapRenderer
+
+            self._renderer = MapRenderer(self.workspace)
+        return self._renderer
+
+    def close(self) -> None:
+        """Stop the renderer's process, if it was started."""
+        if self._renderer is not None:
+            self._renderer.close()
+
+    def answer(self, posterior: Posterior, request: MapRequest) -> bytes:
+        """The reply to a `map` query on `posterior`; MapLimitError past one of the `MapLimits`."""
+        try:
+            check_size(least_bytes(request), self.limits, least=True)
+            if request.res * request.res > self.limits.heavy_cells:
+                body = self._render_heavy(posterior, request)
+            else:
+                body = self.render(posterior.model, request, posterior.version)
+            check_size(len(body), self.limits)
+        except MapLimitError:
+            self.refused += 1
+            raise
+        return body
+
+    def _render_heavy(self, posterior: Posterior, request: MapRequest) -> bytes:
+        """One heavy render at a time: the same grid joins it, another is refused as busy."""
+        with self._lock:
+            kept = self._heavy_kept
+            if kept is not None and kept[1] != posterior.version:
+                kept = self._heavy_kept = None  # a newer posterior: the old reply's memory goes
+            if kept is not None and kept[0] == request:
+                return kept[2]
+            job, mine = self._heavy, self._heavy is None
+            if job is None:
+                job = self._heavy = _HeavyRender(request, posterior.version)
+            elif job.request != request:
+                raise MapLimitError(
+                    f"busy: a {describe(job.request)} map is rendering (one grid over"
+                    f" zenoh.map_heavy_cells = {self.limits.heavy_cells:,} cells at a time): ask again"
+                )
+        if mine:
+            self._run_heavy(job, posterior)
+        elif not job.done.wait(self.limits.timeout_s + JOIN_MARGIN_S):
+            raise MapLimitError(f"map render took over zenoh.map_timeout_s = {self.limits.timeout_s:g} s")
+        if job.error is not None:
+            raise job.error
+        assert job.body is not None
+        return job.body
+
+    def _run_heavy(self, job: _HeavyRender, posterior: Posterior) -> None:
+        try:
+            job.body = self.renderer.render(posterior.state, posterior.version, job.request, self.limits)
+        except MapQueryError as exc:
+            job.error = exc
+        finally:
+            with self._lock:
+                self._heavy = None
+                if job.body is not None:
+                    self._heavy_kept = (job.request, job.version, job.body)
+            job.done.set()
 
     def grid_for(self, request: MapRequest) -> MapGrid:
         """The (cached) grid of a request."""
@@ -235,6 +407,11 @@ class MapServer:
 
 def render(model: Regressor, cells: MapGrid, request: MapRequest) -> bytes:
     """Predict on `cells` and pack the requested layers."""
+    return encode(cells, predict_layers(model, cells, request), request.format)
+
+
+def predict_layers(model: Regressor, cells: MapGrid, request: MapRequest) -> dict[str, NDArray[np.float64]]:
+    """The requested layers on `cells`, each (len(y_m), len(x_m))."""
     mean, var = model.predict(cells.points)
     shape = cells.free.shape
     layers: dict[str, NDArray[np.float64]] = {}
@@ -244,18 +421,32 @@ def render(model: Regressor, cells: MapGrid, request: MapRequest) -> bytes:
         layers["var"] = np.asarray(var).reshape(shape)
     if "entropy" in request.layers:
         layers["entropy"] = entropy_from_variance(np.maximum(np.asarray(var), 1e-12)).reshape(shape)
-    if request.format == "json":
-        body: dict[str, object] = {
-            "x_m": cells.x_m.tolist(),
-            "y_m": cells.y_m.tolist(),
-            "free": cells.free.tolist(),
-        }
-        body.update({name: _nan_to_none(array) for name, array in layers.items()})
-        return json.dumps(body).encode()
+    return layers
+
+
+def encode(cells: MapGrid, layers: dict[str, NDArray[np.float64]], fmt: Literal["npz", "json"]) -> bytes:
+    """The `.npz` archive or the JSON object of a grid's cells and layers."""
+    if fmt == "json":
+        return _json(cells, layers)
     buffer = io.BytesIO()
     np.savez(buffer, x_m=cells.x_m, y_m=cells.y_m, free=cells.free, **layers)  # type: ignore[arg-type]
     return buffer.getvalue()
 
 
-def _nan_to_none(array: NDArray[np.float64]) -> list[list[float | None]]:
-    return [[float(v) if math.isfinite(v) else None for v in row] for row in array]
+def _json(cells: MapGrid, layers: dict[str, NDArray[np.float64]]) -> bytes:
+    """JSON with NaN as null, built by numpy's `tolist` and json's C encoder (no Python loop a value).
+
+    The encoder writes a non-finite float as `NaN`, `Infinity` or `-Infinity`; in a body of numbers,
+    booleans and these keys those words occur nowhere else, so replacing them gives what encoding None
+    for each would, byte for byte.
+    """
+    body: dict[str, object] = {
+        "x_m": cells.x_m.tolist(),
+        "y_m": cells.y_m.tolist(),
+        "free": cells.free.tolist(),
+    }
+    body.update({name: array.tolist() for name, array in layers.items()})
+    text = json.dumps(body)
+    if "NaN" in text or "Infinity" in text:
+        text = text.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")
+    return text.encode()

@@ -1,8 +1,9 @@
 """The reporter: status (zenoh, GCS, systemd, the state database), pose, and the zenoh queryables.
 
 Everything it publishes is read from the other components; it never changes the mission. Queries are
-answered from what is already there: `map` predicts on the newest belief on zenoh's thread (never
-waiting for training), `status` and `path` serve the last snapshot.
+answered from what is already there: `map` predicts on the newest belief on a thread of the bus (never
+waiting for training; large grids in the map renderer's process, bounded by `zenoh.map_*`), `status` and
+`path` serve the last snapshot.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.mission.mapper import Belief, Mapper
-from missiond.mission.mapquery import MapRequest, MapSelectorError, MapServer, parse_selector
+from missiond.mission.mapquery import MapQueryError, MapRequest, MapSelectorError, MapServer, parse_selector
 from missiond.mission.status import MissionStatus
 from missiond.systemd import notify, watchdog_period_s
 from missiond.vehicle.link import MavlinkLink
@@ -69,7 +70,7 @@ class Reporter:
     def serve(self, commands: Callable[[Request], Awaitable[bytes]] | None) -> None:
         """Declare the queryables (and `cmd` when commands are allowed) and the liveliness token."""
         self.bus.serve(self.keys.status, lambda _: self.snapshot)
-        self.bus.serve(self.keys.map, self._answer_map)
+        self.bus.serve_in_thread(self.keys.map, self._answer_map)  # a large grid takes seconds
         self.bus.serve(self.keys.map_state, lambda _: self._belief_state())
         self.bus.serve(self.keys.path, lambda _: self._path_reply())
         if commands is not None:
@@ -85,7 +86,10 @@ class Reporter:
         if belief is None:
             raise QueryRejectedError("no map yet: the first GP update has not been learned")
         self.map_queries += 1
-        return self.map_server.render(belief.model, selector, belief.version)
+        try:
+            return self.map_server.answer(belief, selector)
+        except MapQueryError as exc:  # past a zenoh.map_* bound, or busy: the message names it
+            raise QueryRejectedError(str(exc)) from None
 
     def prerender(self, belief: Belief) -> None:
         """Render the default `map` grid of a new posterior in a thread, so queries find it ready.

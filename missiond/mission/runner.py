@@ -36,7 +36,7 @@ from missiond.mission.ingest import Ingest
 from missiond.mission.initial_survey import SurveyPlan, initial_route
 from missiond.mission.lag import LagMonitor
 from missiond.mission.mapper import Belief, Mapper
-from missiond.mission.mapquery import MapServer
+from missiond.mission.mapquery import MapLimits, MapServer
 from missiond.mission.operator import command_desk, obey_gcs
 from missiond.mission.outputs import Outputs
 from missiond.mission.planner_process import ProcessPlanner
@@ -158,12 +158,14 @@ class MissionRunner:
         warming = asyncio.ensure_future(asyncio.to_thread(planner.warm_up))  # in parallel, too
         ingest = self._ingest(bus, mapper)
         self.aggregator.ignored = lambda: dict(ingest.ignored)
+        map_server = MapServer(self.workspace, limits=MapLimits.of(config.zenoh))
+        stack.callback(map_server.close)  # its renderer's process, if a large grid started it
         reporter = Reporter(
             bus,
             self.keys,
             self.status,
             mapper,
-            MapServer(self.workspace),
+            map_server,
             refresh=self.aggregator.refresh,
             healthy=self.aggregator.healthy,
             save_progress=lambda progress: asyncio.to_thread(self.store.save_progress, progress),

@@ -44,6 +44,9 @@ class _Bus:
     def serve_async(self, key: str, answer: Callable[[Request], Awaitable[bytes]]) -> None:
         self.served[key] = answer
 
+    def serve_in_thread(self, key: str, answer: Callable[[Request], bytes | None]) -> None:
+        self.served[key] = answer
+
     def declare_alive(self, key: str) -> None:
         self.alive.append(key)
 

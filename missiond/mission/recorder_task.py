@@ -41,6 +41,11 @@ TRACK_STEP_M = 2.0
 """The recorded track keeps one point every this far (the reporter's `path` track does the same)."""
 TRACK_POINTS = 5000
 """Past this many points the track's resolution is halved rather than its start forgotten."""
+PREDICT_CHUNK = 128
+"""Map cells predicted at once. Between chunks the recorder's thread gives the GIL back: on a loaded
+2-core machine a 64 x 64 grid predicted at once, twice a wall second, raised the loop's lag p99 from 4 to
+24 ms; 512 cells at a time to 16 ms, 128 at a time in the reniced thread to 8-9 ms
+(`benchmarks/bench_recording.py`, docs/recording.md)."""
 
 
 class MissionRecorder:
@@ -175,11 +180,15 @@ class MissionRecorder:
         self._offer(ch.MAP.name, lambda: self._map_messages(belief, info, t_ns))
 
     def _map_messages(self, belief: Belief, info: dict[str, Any], t_ns: int) -> list[Message]:
-        mean, var = belief.predict(self._centres)
+        mean, sd = np.full(len(self._centres), np.nan), np.full(len(self._centres), np.nan)
+        water = np.flatnonzero(self._water)
+        for start in range(0, len(water), PREDICT_CHUNK):
+            cells = water[start : start + PREDICT_CHUNK]
+            mean[cells], var = belief.predict(self._centres[cells])
+            sd[cells] = np.sqrt(np.maximum(var, 0.0))
+            time.sleep(0)  # the event loop may take the GIL between chunks
         shape = (self._cells, self._cells)
-        sd = np.sqrt(np.maximum(var, 0.0))
-        mean = np.where(self._water, mean, np.nan).reshape(shape)
-        sd = np.where(self._water, sd, np.nan).reshape(shape)
+        mean, sd = mean.reshape(shape), sd.reshape(shape)
         return [
             (ch.MAP.name, ch.map_grid(t_ns, self.geometry, mean, sd), t_ns),
             (ch.POSTERIOR.name, ch.json_message(info), t_ns),

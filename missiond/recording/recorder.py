@@ -9,6 +9,8 @@ waits for its recording. Counters are read by the loop for the status (`figures(
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import threading
 from collections import Counter, deque
 from collections.abc import Callable
@@ -32,6 +34,9 @@ TICK_S = 0.05
 CLOSE_TIMEOUT_S = 3.0
 """Wall seconds the queue may take to drain at the end of the mission (inside the daemon's 10 s stop
 budget); what is left then is dropped and counted, and the file closed with its summary."""
+THREAD_NICENESS = 10
+"""The recorder's thread runs at a lower CPU priority (Linux: a thread has its own nice value), as the GP
+worker does (docs/decisions/012): the event loop, the planner and the SITL come first on a busy core."""
 LAST_JOB_S = 5.0
 """Wall seconds the job running when the drain gave up may take to finish (a map grid takes well under)."""
 
@@ -141,6 +146,11 @@ class Recorder:
     # -- the thread --------------------------------------------------------------------------------
 
     def _run(self) -> None:
+        if sys.platform == "linux":  # elsewhere the call would renice the whole process
+            try:
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), THREAD_NICENESS)
+            except OSError as exc:
+                logger.debug("recorder thread not reniced: %s", exc)
         try:
             while (item := self._next()) is not None:
                 topic, job = item

@@ -10,10 +10,16 @@ Goals: loop lag p99 < 50 ms, map query p99 < 50 ms, 500 Hz ingested with nothing
 missed deadline at scaled:20, and the 2000 s Swan mission at scaled:50 with every 10 s batch learned on
 its own (one update per batch, none failed) and no missed deadline. Exit 1 when a goal fails.
 
+The `bigmap` case (`--only bigmap`) is the default mission (1200 s at scaled:20) asked for the largest
+grids the `map` key takes while it runs: `map?res=1000;format=json`, then `format=npz`, in turn, each
+awaited (the daemon renders them in its map renderer's process, bounded by `zenoh.map_*`). Goals: every
+query answered (a grid, or a reply_err naming its `zenoh.map_*` bound), loop lag p99 < 50 ms and no
+missed replan deadline.
+
 With `--viewer` the daemon also serves its live Foxglove view and this process subscribes to every
 channel for the whole mission (messages and bytes received, the recorder's drops): the same goals hold.
 
-    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan] [--viewer]
+    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan|bigmap] [--viewer]
 """
 
 from __future__ import annotations
@@ -65,6 +71,8 @@ class Run:
     """Serve the live view, with a client subscribed to every channel."""
     live: dict[str, list[int]] = field(default_factory=dict)
     """Live-view messages and bytes received, by topic."""
+    big_maps: list[tuple[str, bool, float, int, str]] = field(default_factory=list)
+    """(format, ok, seconds, bytes, reply_err text) of each res-1000 `map` query (the bigmap case)."""
 
 
 async def _wait_status(
@@ -152,6 +160,54 @@ async def _ingest(bus: ZenohBus, statuses: list[dict[str, Any]], run: Run) -> No
         run.ingest.append((rate, sent, accepted, dropped, after["sensor_queue_max"]))
 
 
+BIG_MAP_WAIT_S = 120.0
+"""Longer than the daemon's zenoh.map_timeout_s (60 s): it answers or refuses before this."""
+
+
+async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
+    """`map?res=1000` as JSON, then as npz, in turn, each awaited, until the mission ends."""
+    formats = ("json", "npz")
+    while not stop.is_set():
+        fmt = formats[len(run.big_maps) % 2]
+        began = time.perf_counter()
+        replies = await bus.query(KEYS.map + f"?res=1000;format={fmt}", timeout_s=BIG_MAP_WAIT_S)
+        seconds = time.perf_counter() - began
+        if not replies:
+            run.big_maps.append((fmt, False, seconds, 0, "no reply"))
+        else:
+            reply = replies[0]
+            text = "" if reply.ok else reply.payload.decode(errors="replace")
+            run.big_maps.append((fmt, reply.ok, seconds, len(reply.payload) if reply.ok else 0, text))
+        await asyncio.sleep(0.5)
+
+
+def _report_big_maps(run: Run) -> list[tuple[bool, str]]:
+    """The bigmap case's table and goals."""
+    s = run.status
+    lag99, lag_max = s.get("loop_lag_p99_ms") or float("nan"), s.get("loop_lag_max_ms") or float("nan")
+    print(f"\nres-1000 map queries during the default mission at scaled:20 ({s['mission_time_s']:.0f} s)")
+    print(f"{'format':>7}{'ok':>5}{'seconds':>9}{'MB':>8}  reply_err")
+    for fmt, ok, seconds, size, text in run.big_maps:
+        print(f"{fmt:>7}{'yes' if ok else 'no':>5}{seconds:>9.1f}{size / 1e6:>8.1f}  {text[:90]}")
+    print(
+        f"loop lag p50 / p99 / max {s.get('loop_lag_p50_ms') or float('nan'):.1f} / {lag99:.1f} /"
+        f" {lag_max:.1f} ms, missed replan deadlines {s['missed_replan_deadlines']},"
+        f" GP updates {s['gp_updates']}, wall {run.wall_s:.0f} s"
+    )
+    bounded = all(ok or "zenoh.map_" in text for _, ok, _, _, text in run.big_maps)
+    formats = {fmt for fmt, *_ in run.big_maps}
+    return [
+        (run.exit_code == 0 and s["phase"] == "done", "bigmap: mission done, exit 0"),
+        (
+            bool(run.big_maps) and bounded and formats == {"json", "npz"},
+            f"bigmap: every res-1000 query answered (a grid or a zenoh.map_* reply_err):"
+            f" {sum(ok for _, ok, *_ in run.big_maps)} grids of {len(run.big_maps)}",
+        ),
+        (lag99 < 50.0, f"bigmap: loop lag p99 < 50 ms: {lag99:.1f}"),
+        (s["missed_replan_deadlines"] == 0, f"bigmap: no missed deadline: {s['missed_replan_deadlines']}"),
+    ]
+
+
 async def _mission(run: Run, *, probe: bool) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     state = Path(tempfile.mkdtemp(prefix=f"bench-daemon-{run.name}-"))
@@ -183,7 +239,8 @@ async def _mission(run: Run, *, probe: bool) -> None:
                 live = asyncio.create_task(_watch_live(up["recording"]["viewer"], run))
             await _wait_status(statuses, lambda s: s["gp_updates"] >= 1, 120)
             stop = asyncio.Event()
-            querying = asyncio.create_task(_query_map(bus, run, stop))
+            queries = _query_big_maps if run.name == "bigmap" else _query_map
+            querying = asyncio.create_task(queries(bus, run, stop))
             if probe:
                 await _ingest(bus, statuses, run)
                 pid = statuses[-1]["worker_pid"]
@@ -296,7 +353,7 @@ def _report_live(run: Run) -> list[tuple[bool, str]]:
 async def main() -> int:
     """Run the missions, print the tables, exit 1 on a missed goal."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["default", "swan"], default=None)
+    parser.add_argument("--only", choices=["default", "swan", "bigmap"], default=None)
     parser.add_argument("--viewer", action="store_true", help="the live view on, a client on every channel")
     args = parser.parse_args()
     runs = []
@@ -308,7 +365,14 @@ async def main() -> int:
         swan = Run("swan", "configs/swan.toml", "scaled:50", 2000.0, viewer=args.viewer)
         await _mission(swan, probe=False)
         runs.append(swan)
-    goals = _report(runs)
+    goals = _report(runs) if runs else []
+    if args.only in (None, "bigmap"):
+        big = Run("bigmap", "configs/default.toml", "scaled:20", 1200.0)
+        await _mission(big, probe=False)
+        big_goals = _report_big_maps(big)
+        for ok, text in big_goals:
+            print(f"  {'PASS' if ok else 'FAIL'}  {text}")
+        goals += big_goals
     return 0 if all(ok for ok, _ in goals) else 1
 
 

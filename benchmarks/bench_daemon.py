@@ -271,8 +271,9 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
     print(
         f"{'mission':<10}{'clock':>10}{'mission s':>10}{'wall s':>8}{'x real':>7}{'lag p50':>9}{'lag p99':>9}"
         f"{'map p50':>9}{'map p99':>9}{'queries':>8}{'batches':>8}{'updates':>8}{'failed':>7}{'missed':>7}"
+        f"{'merged':>10}"
     )
-    print("-" * 129)
+    print("-" * 139)
     goals: list[tuple[bool, str]] = []
     for run in runs:
         s = run.status
@@ -283,6 +284,8 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             f"{s['mission_time_s'] / run.wall_s:>7.1f}{lag50:>9.1f}{lag99:>9.1f}{map50:>9.1f}{map99:>9.1f}"
             f"{len(run.map_ms):>8}{s['gp_batches']:>8}{s['gp_updates']:>8}{s['gp_updates_failed']:>7}"
             f"{s['missed_replan_deadlines']:>7}"
+            # updates that learned a backlog at once / the batches they learned (the worker was behind)
+            f"{s.get('worker_merged_updates', 0):>5}/{s.get('worker_batches_merged', 0):<4}"
         )
         goals.append((run.exit_code == 0 and s["phase"] == "done", f"{run.name}: mission done, exit 0"))
         goals.append((lag99 < 50.0, f"{run.name}: loop lag p99 < 50 ms: {lag99:.1f}"))
@@ -314,8 +317,9 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             goals.append(
                 (
                     own and s["gp_batches"] >= expected - 1,
-                    f"swan: every 10 s batch learned on its own: {s['gp_updates']} updates, "
-                    f"{s['gp_batches']} batches, {expected} periods",
+                    f"swan: every 10 s batch learned: {s['gp_updates']} of {s['gp_batches']} batches "
+                    f"({s.get('worker_batches_merged', 0)} in {s.get('worker_merged_updates', 0)} merged "
+                    f"updates), {expected} periods",
                 ),
             )
             goals.append((s["missed_replan_deadlines"] == 0, "swan: no missed deadline at scaled:50"))

@@ -65,6 +65,11 @@ POSTERIOR_QUEUE = 8
 RESEND_S = 1.0
 """Wall seconds without a reply after which batches in flight are put on the bus again."""
 SUPERVISE_S = 0.2
+START_TIMEOUT_S = 180.0
+"""Wall seconds a (re)started worker may take to answer at all, when that is more than the stall bound:
+measured at a load average of 20 on two cores, a worker at nice 10 took 62-68 s to import torch and
+answer, so a resumed mission (batches waiting from the start) restarted it every 30 s and learned
+nothing in 4 minutes. A worker that is still starting has not stalled; restarting it starts over."""
 ENTROPY_GRID = 50
 
 
@@ -422,11 +427,15 @@ class Mapper:
                     "GP worker %s: %s: restarting from the checkpoint", self.status.worker_pid, self._fault
                 )
                 await self._restart()
-            elif waiting and time.monotonic() - self._last_reply_wall > timeout_s:
-                logger.warning("GP worker stalled for %.1f s: restarting", timeout_s)
+            elif waiting and time.monotonic() - self._last_reply_wall > self._stall_bound_s(timeout_s):
+                logger.warning("GP worker stalled for %.1f s: restarting", self._stall_bound_s(timeout_s))
                 await self._restart()
             elif waiting and time.monotonic() - self._last_reply_wall > RESEND_S:
                 self._resend(older_than_s=RESEND_S)  # the worker is silent: it may have missed some
+
+    def _stall_bound_s(self, timeout_s: float) -> float:
+        """How long the worker may be silent while batches wait: longer until it has first answered."""
+        return max(timeout_s, START_TIMEOUT_S) if self._first_reply_pending else timeout_s
 
     async def _restart(self) -> None:
         self._fault = None

@@ -51,9 +51,12 @@ def run_tasks(
     `key` names a task on the cluster (unique in the grid). A task that raises, or whose worker dies,
     is yielded with its error; the others go on.
     """
+    if not items:
+        return
     if scheduler is None and jobs <= 1:
         yield from _in_process(function, items)
         return
+    jobs = min(jobs, len(items))  # no worker started that would get no run
 
     grid = uuid.uuid4().hex[:8]  # two grids on one scheduler never share a task
     with _client(jobs, scheduler) as client:

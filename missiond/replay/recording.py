@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -85,9 +86,12 @@ def _sample(log: MissionLog, sample: Sample) -> Message:
 
 def _header(log: MissionLog, config: MissionConfig, frame: Frame, geometry: Any, cells: int) -> Header:
     authority = frame.output_crs.to_authority()
+    with warnings.catch_warnings():  # pyproj: a PROJ string is lossy (the WKT is in map.tif)
+        warnings.simplefilter("ignore", UserWarning)
+        local_crs = frame.local_crs.to_proj4()
     crs = {
         "frame_id": ch.FRAME_LOCAL,
-        "local_crs": frame.local_crs.to_proj4(),
+        "local_crs": local_crs,
         "output_crs": ":".join(authority) if authority else frame.output_crs.to_wkt(),
         "output_crs_name": frame.output_crs.name,
     }

@@ -20,12 +20,13 @@ from tests.daemon.support import REPO_ROOT, run_args
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1200)]
 
 MISSION = {
-    "mission.duration_s": 40.0,
-    "clock.mode": "scaled:2",
-    # The mission's worker also stops learning at its share of the period (wall seconds); replay stops at
-    # the steps only. A generous share (5 wall s an update) and few steps keep the cap from biting here.
-    "gp.learning_share": 1.0,
-    "gp.steps_per_update": 10,
+    "mission.duration_s": 60.0,
+    "clock.mode": "scaled:4",
+    # The mission's worker stops learning at its share of the update period in wall seconds (replay only
+    # at its steps), and on a loaded machine that cap cuts an update anywhere: with learning off every
+    # update is the same computation wherever and however slowly it runs, so the checkpoint is exact.
+    # The batches, the inducing points, the options the worker builds from are what is checked here.
+    "gp.learn_hyperparameters": False,
 }
 
 
@@ -91,7 +92,7 @@ def test_own_settings_give_the_missions_last_checkpoint(mission: Path, tmp_path:
     out = tmp_path / "own"
     done = replay(str(mission), "--out", str(out))
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "reproduced" in done.stdout
+    assert ": reproduced" in done.stdout
     for name in (
         "map.npz",
         "map.tif",
@@ -130,10 +131,12 @@ def _matern32(
 
 
 def test_mapper_exact_gives_the_exact_gp_on_the_samples(mission: Path, tmp_path: Path) -> None:
-    """`--mapper exact`: the map is an exact GP's posterior on every learned sample, computed here in closed
-    form (numpy) with the replay's final hyperparameters."""
+    """`--mapper exact` (learning its hyperparameters): the map is an exact GP's posterior on every learned
+    sample, computed here in closed form (numpy) with the replay's final hyperparameters."""
     out = tmp_path / "exact"
-    done = replay(str(mission), "--mapper", "exact", "--out", str(out))
+    done = replay(
+        str(mission), "--mapper", "exact", "--set", "gp.learn_hyperparameters=true", "--out", str(out)
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads((out / "replay.json").read_text())
     assert report["model"] == "exact"
@@ -152,6 +155,20 @@ def test_mapper_exact_gives_the_exact_gp_on_the_samples(mission: Path, tmp_path:
     assert np.max(np.abs(maps["mean"].ravel() - mean)) <= 1e-6 * scale
     assert np.max(np.abs(maps["var"].ravel() - var)) <= 1e-6 * h["outputscale"]
     assert json.loads((out / "status.json").read_text())["samples_used"] == len(y)
+
+
+def test_a_replay_that_learns_repeats_to_the_bit(mission: Path, tmp_path: Path) -> None:
+    """With hyperparameter learning on (capped by its steps only), two replays give the same model bytes
+    and RMSE: a replay's figures do not depend on the machine's load."""
+    outs = [tmp_path / name for name in ("first", "second")]
+    for out in outs:
+        done = replay(str(mission), "--set", "gp.learn_hyperparameters=true", "--out", str(out))
+        assert done.returncode == 0, done.stderr[-3000:]
+    first, second = ((out / "gp-state.bin").read_bytes() for out in outs)
+    assert first == second
+    reports = [json.loads((out / "replay.json").read_text()) for out in outs]
+    assert reports[0]["learning_steps"] == reports[1]["learning_steps"] > 0
+    assert reports[0]["rmse"] == reports[1]["rmse"]
 
 
 def test_grid_writes_a_row_per_combination_and_resumes(mission: Path, tmp_path: Path) -> None:

@@ -1,0 +1,152 @@
+"""Issue 23's acceptance table in lockstep: fleets of 2 and 3 boats against one boat, Swan and synthetic.
+
+Runs `missiond bench CONFIG --fleet 2,3` on `configs/bench-synthetic.toml` and `configs/bench-swan.toml`
+(each run resumable: a second call keeps what is there) and writes `docs/benchmarks/fleet.md`: each
+config's table (the bench's own `summary.md`) and the goals, per seed against the single boat of the
+same seed:
+
+- K boats splitting the budget (the same total distance, 1/K of the mission time) reach a final RMSE
+  within 1.1x one boat with the whole budget;
+- K boats with the whole budget each map better than one boat;
+- coordinated boats beat uncoordinated ones (sharing samples, not routes) at the same budget.
+
+Exit 1 when a goal measured fails (a row not run is reported as not measured).
+
+    .venv/bin/python benchmarks/fleet_lockstep.py [--trials 5] [--only synthetic|swan] [--sizes 2,3]
+        [--rows split,full,uncoordinated] [--jobs 2] [--report-only]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = {"synthetic": "configs/bench-synthetic.toml", "swan": "configs/bench-swan.toml"}
+DOC = REPO / "docs" / "benchmarks" / "fleet.md"
+SPLIT_GOAL = 1.1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the missing fleet runs, write the page; 1 when a measured goal fails."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--trials", type=int, default=5)
+    parser.add_argument("--only", choices=sorted(CONFIGS), action="append", default=None)
+    parser.add_argument("--sizes", default="2,3")
+    parser.add_argument("--rows", default="split,full,uncoordinated")
+    parser.add_argument("--jobs", type=int, default=1)
+    parser.add_argument("--report-only", action="store_true", help="rewrite the page from the runs there")
+    args = parser.parse_args(argv)
+    names = args.only or list(CONFIGS)
+    sections, failed = [], 0
+    for name in CONFIGS:
+        out = REPO / "runs" / f"fleet-{name}"
+        if name in names and not args.report_only:
+            command = [
+                sys.executable, "-m", "missiond", "bench", CONFIGS[name], "--fleet", args.sizes,
+                "--fleet-rows", args.rows, "--trials", str(args.trials), "--jobs", str(args.jobs),
+                "--out", str(out),
+            ]  # fmt: skip
+            subprocess.run(command, cwd=REPO, check=False)
+        if not (out / "results.json").exists():
+            continue
+        records = json.loads((out / "results.json").read_text())["runs"]
+        verdicts, misses = goals(records)
+        failed += misses
+        sections.append(((out / "summary.md").read_text(), verdicts))
+    DOC.write_text(page(sections))
+    print(f"wrote {DOC.relative_to(REPO)}; {failed} goal(s) failed")
+    return 1 if failed else 0
+
+
+def _by_seed(records: list[dict[str, Any]], boats: int, mode: str, coordinated: bool) -> dict[int, float]:
+    return {
+        r["seed"]: r["rmse"]
+        for r in records
+        if r["boats"] == boats and r["mode"] == mode and r["coordinated"] == coordinated
+    }
+
+
+def goals(records: list[dict[str, Any]]) -> tuple[list[str], int]:
+    """One line per goal and fleet size, with the per-seed ratios; the number of goals that failed."""
+    alone = _by_seed(records, 1, "alone", True)
+    sizes = sorted({r["boats"] for r in records if r["boats"] > 1})
+    lines, failed = [], 0
+    for k in sizes:
+        checks = (
+            (f"{k} boats, budget split, within {SPLIT_GOAL}x one boat", "split", True, alone, SPLIT_GOAL),
+            (f"{k} boats, whole budget each, better than one boat", "full", True, alone, 1.0),
+            (
+                f"{k} boats, budget split, coordinated better than uncoordinated",
+                "split",
+                True,
+                _by_seed(records, k, "split", False),
+                1.0,
+            ),
+        )
+        for text, mode, coordinated, reference, bound in checks:
+            ours = _by_seed(records, k, mode, coordinated)
+            seeds = sorted(set(ours) & set(reference))
+            if not seeds:
+                lines.append(f"- {text}: not measured")
+                continue
+            ratios = [ours[s] / reference[s] for s in seeds]
+            mean = float(np.mean(ratios))
+            ok = mean <= bound if bound > 1.0 else mean < bound
+            failed += 0 if ok else 1
+            per_seed = ", ".join(f"s{s} {r:.2f}" for s, r in zip(seeds, ratios, strict=True))
+            lines.append(
+                f"- {text}: {'met' if ok else 'NOT met'}, mean ratio {mean:.2f} over {len(seeds)} "
+                f"seed(s) ({per_seed})"
+            )
+    return lines, failed
+
+
+def page(sections: list[tuple[str, list[str]]]) -> str:
+    """The whole report: what is measured, how to reproduce it, each config's table and goals."""
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, check=False
+    ).stdout.strip()
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    head = f"""# A fleet in lockstep: 2 and 3 boats against one
+
+Issue 23's lockstep measurement, written by `benchmarks/fleet_lockstep.py` (commit `{commit}`, load
+average {load} on 2 cores when the page was written). `missiond bench CONFIG --fleet 2,3` flies K boats
+on one lockstep clock, each with its own SITL, MAVLink link, path follower, intake and replan policy as
+a single-boat run, and one shared map (StreamingSGP) learning every boat's accepted samples once, every
+`gp.update_period_s`. Coordinated boats plan among the others' positions, routes not yet driven and x*
+(`missiond.planning.fleet`: the routes' samples to come lower the variance the planner scores;
+`fleet.separation_m` = 10 m around each other boat and route is an obstacle for the plan).
+Uncoordinated boats share the map only. Boat k starts 2 x separation east of the configured start.
+
+Rows: one boat with the config's whole budget (the reference); K boats splitting it (each 1/K of the
+distance and the mission time: the same total distance in 1/K of the time), coordinated and not; K
+boats with the whole budget each. Ratios are per seed against the single boat of the same seed; RMSE
+is the final map's over the water cells of the 100 x 100 grid; anytime RMSE the curve's time average
+over the row's own mission time. "closest routes" is the least distance between a planned route and
+another boat's position or route when it was planned; "closest boats" the least distance between two
+boats' fixes over the mission.
+
+Reproduce:
+
+```sh
+.venv/bin/python benchmarks/fleet_lockstep.py --trials 5 --jobs 2
+missiond bench configs/bench-synthetic.toml --fleet 2,3 --trials 5 --out runs/fleet-synthetic  # one config
+```
+"""
+    body = []
+    for summary, verdicts in sections:
+        body += [summary.replace("## ", "## ", 1), "Goals:", "", *verdicts, ""]
+    return head + "\n" + "\n".join(body)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -258,6 +258,39 @@ class FleetPlanner:
             return self.workspace
 
 
+class PeerBook:
+    """The other boats as last heard, for the plan: a boat whose liveliness is lost leaves it after a grace.
+
+    `heard(peer, now_s)` keeps a boat's newest position and route; `lost(vehicle_id, now_s)` notes that
+    its liveliness token went away. `current(now_s)` gives the boats to plan around: every one heard,
+    except those lost for `timeout_s` or longer (`fleet.peer_timeout_s`: a router restart or a short
+    link loss keeps a boat in the plan). A dropped boat's samples stay in the map; its area is simply
+    planned as unknown again. A boat heard again after it was lost is back.
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = float(timeout_s)
+        self._peers: dict[str, PeerRoute] = {}
+        self._lost_at_s: dict[str, float] = {}
+
+    def heard(self, peer: PeerRoute, now_s: float) -> None:
+        """`peer`'s newest position and route (it is alive again if it was lost)."""
+        self._peers[peer.vehicle_id] = peer
+        self._lost_at_s.pop(peer.vehicle_id, None)
+
+    def lost(self, vehicle_id: str, now_s: float) -> None:
+        """`vehicle_id`'s liveliness token disappeared at `now_s`."""
+        if vehicle_id in self._peers:
+            self._lost_at_s.setdefault(vehicle_id, now_s)
+
+    def current(self, now_s: float) -> tuple[PeerRoute, ...]:
+        """The boats to plan around at `now_s`; those lost for `timeout_s` are forgotten."""
+        for vehicle_id, since_s in list(self._lost_at_s.items()):
+            if now_s - since_s >= self.timeout_s:
+                del self._peers[vehicle_id], self._lost_at_s[vehicle_id]
+        return tuple(self._peers[k] for k in sorted(self._peers))
+
+
 def min_separation_m(route: FloatArray, peer: PeerRoute) -> float:
     """The least distance between a route (polyline) and a peer's position and route, metres."""
     pts = np.asarray(route, dtype=np.float64).reshape(-1, 2)

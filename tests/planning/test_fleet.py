@@ -12,6 +12,7 @@ from missiond.planning import InformativeRRTStar, RRTStarOptions, Workspace
 from missiond.planning.fleet import (
     CoordinationOptions,
     FleetPlanner,
+    PeerBook,
     PeerRoute,
     RoutesToCome,
     min_separation_m,
@@ -97,3 +98,16 @@ def test_without_peers_the_plan_is_the_inner_planners() -> None:
     together = fleet.plan((50.0, 5.0), ConstantBelief(1.0), 400.0)
     np.testing.assert_array_equal(alone.waypoints, together.waypoints)
     assert fleet.workspace is fleet.inner.workspace
+
+
+def test_a_lost_boat_leaves_the_plan_after_the_timeout() -> None:
+    """A boat whose liveliness went away stays for `peer_timeout_s`, then is dropped; heard again, back."""
+    book = PeerBook(timeout_s=10.0)
+    other = PeerRoute("usv3", (70.0, 70.0))
+    book.heard(WEST, 0.0)
+    book.heard(other, 0.0)
+    book.lost("usv2", 5.0)
+    assert [p.vehicle_id for p in book.current(14.9)] == ["usv2", "usv3"]
+    assert [p.vehicle_id for p in book.current(15.0)] == ["usv3"]
+    book.heard(WEST, 20.0)
+    assert [p.vehicle_id for p in book.current(20.0)] == ["usv2", "usv3"]

@@ -88,7 +88,7 @@ def range_problem(metadata: Any, item: Any) -> str | None:
     """Why a number is outside the field's range (or not finite); None when it is fine or not a number."""
     if isinstance(item, bool) or not isinstance(item, int | float):
         return None
-    if not math.isfinite(item):
+    if isinstance(item, float) and not math.isfinite(item):  # an int is finite, even one past a float
         return f"{item!r} is not a finite number"
     low, high = metadata.get("min"), metadata.get("max")
     open_low = metadata.get("min_exclusive", False)

@@ -37,10 +37,10 @@ def load_config(
     data: dict[str, Any] = read_toml(Path(path)) if path is not None else {}
     env = os.environ if environ is None else environ
     for key, text in env_overrides(env):
-        set_key(data, key, parse_value(text))
+        set_key(data, key, parse_value(text, key))
     for item in overrides:
         key, text = split_assignment(item)
-        set_key(data, key, parse_value(text))
+        set_key(data, key, parse_value(text, key))
     config = with_key_file(build(MissionConfig, data))
     if environ is None:  # this process's own environment: what its children would inherit
         scrub_secrets(os.environ)
@@ -97,16 +97,17 @@ def read_toml(path: Path) -> dict[str, Any]:
     """A TOML file (or the JSON a parent process resolved) as a dict; errors name the file."""
     try:
         with path.open("rb") as stream:
-            if path.suffix == ".json":
-                data: dict[str, Any] = json.load(stream)
-                return data
-            return tomllib.load(stream)
+            data = json.load(stream) if path.suffix == ".json" else tomllib.load(stream)
     except FileNotFoundError:
         raise ConfigError("", f"{path}: no such config file") from None
     except IsADirectoryError:
         raise ConfigError("", f"{path}: is a directory, not a config file") from None
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+    # ValueError: the decoders' own errors, and an integer of over 4,300 digits; RecursionError: nesting
+    except (ValueError, RecursionError) as exc:
         raise ConfigError("", f"{path}: invalid {path.suffix.lstrip('.').upper() or 'TOML'}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("", f"{path}: the top level is a {type(data).__name__}, not a table")
+    return data
 
 
 def env_overrides(environ: Mapping[str, str]) -> list[tuple[str, str]]:
@@ -123,16 +124,18 @@ def split_assignment(item: str) -> tuple[str, str]:
     """`"planner.epsilon=0.2"` -> `("planner.epsilon", "0.2")`."""
     key, sep, value = item.partition("=")
     if not sep or not key.strip():
-        raise ConfigError(item, "expected KEY=VALUE, e.g. planner.epsilon=0.2")
+        raise ConfigError(f"--set {item!r}", "expected KEY=VALUE, e.g. planner.epsilon=0.2")
     return key.strip(), value.strip()
 
 
-def parse_value(text: str) -> Any:
+def parse_value(text: str, key: str = "") -> Any:
     """A TOML literal (`0.2`, `true`, `[1, 2]`, `"x"`), or the bare text as a string."""
     try:
         return tomllib.loads(f"value = {text}")["value"]
     except tomllib.TOMLDecodeError:
         return text
+    except (ValueError, RecursionError):  # an integer of over 4,300 digits; nesting past the stack
+        raise ConfigError(key, "the value is too long or nested too deeply to read") from None
 
 
 def set_key(data: dict[str, Any], dotted: str, value: Any) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import types
 import typing
 from collections.abc import Mapping
@@ -19,6 +20,7 @@ from missiond.config.errors import ConfigError
 from missiond.options import InvalidOptionError, range_problem
 
 T = TypeVar("T")
+_FLOAT_MAX = sys.float_info.max
 
 
 def build(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
@@ -29,7 +31,8 @@ def build(cls: type[T], data: Mapping[str, Any], path: str = "") -> T:
     hints = get_type_hints(cls)
     for key in data:
         if key not in fields:
-            raise ConfigError(_join(path, key), f"unknown key (allowed: {', '.join(sorted(fields))})")
+            shown = key if key.isidentifier() else repr(key)  # an empty or odd key is seen in quotes
+            raise ConfigError(_join(path, shown), f"unknown key (allowed: {', '.join(sorted(fields))})")
     values = {}
     for name, value in data.items():
         key = _join(path, name)
@@ -109,6 +112,8 @@ def _convert_scalar(hint: Any, value: Any, key: str) -> Any:
             return value
     elif hint is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
+            if isinstance(value, int) and not -_FLOAT_MAX <= value <= _FLOAT_MAX:
+                raise ConfigError(key, "an integer past the range of a float (1.8e308)")
             if not math.isfinite(value):
                 raise ConfigError(key, f"{value!r} is not a finite number")
             return float(value)

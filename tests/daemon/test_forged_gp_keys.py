@@ -23,7 +23,7 @@ from missiond.bus.sealed import HEADER_BYTES, Sealer, new_secret
 from missiond.clock import LockstepClock
 from missiond.config import load_config
 from missiond.gp import SGPR, Hyperparameters, SGPROptions, StreamingSGP, StreamingSGPOptions, load_state
-from missiond.mission.mapper import Mapper
+from missiond.mission.mapper import START_TIMEOUT_S, Mapper
 from missiond.mission.resume import open_record, state_restores
 from missiond.mission.samples import Batch, Reading, Sample, SampleLedger, Validator
 from missiond.mission.status import MissionStatus
@@ -288,3 +288,18 @@ def test_a_worker_behind_learns_its_backlog_in_one_update_exactly() -> None:
         np.testing.assert_allclose(v_merged, v, rtol=0, atol=1e-6)
     restored = load_state(reply.state)
     np.testing.assert_allclose(restored.predict(xs)[0], m_merged, rtol=0, atol=1e-9)
+
+
+def test_a_worker_still_starting_is_not_declared_stalled(tmp_path: Path) -> None:
+    """Before its first answer a worker gets `START_TIMEOUT_S` (a loaded machine's torch import), after
+    it the stall bound is `mission.worker_timeout_s` again."""
+    mapper, _, store, _ = _offline_mapper(tmp_path)
+    try:
+        timeout_s = mapper.config.mission.worker_timeout_s
+        assert timeout_s < START_TIMEOUT_S
+        mapper._first_reply_pending = True
+        assert mapper._stall_bound_s(timeout_s) == START_TIMEOUT_S
+        mapper._first_reply_pending = False
+        assert mapper._stall_bound_s(timeout_s) == timeout_s
+    finally:
+        store.close()

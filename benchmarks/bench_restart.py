@@ -50,6 +50,10 @@ class Round:
     exit_code: int | None = None
     start_s: float = float("nan")
     stop_s: float = float("nan")
+    shutdown_s: float = float("nan")
+    """From "signal received" to the first phase of the final save (the daemon's own log)."""
+    save_s: float = float("nan")
+    """The final save, first phase to "map and GP state saved"."""
     error: str = ""
 
 
@@ -159,11 +163,30 @@ async def _one_round(index: int, state_dir: Path, endpoint: str, client: Client)
             os.killpg(process.pid, signal.SIGKILL)
             await process.wait()
         await asyncio.gather(*readers, return_exceptions=True)
+    result.shutdown_s, result.save_s = _stop_phases(stderr.decode(errors="replace"))
     if not result.started or result.exit_code != 0:
         tail = stderr.decode(errors="replace").strip().splitlines()[-3:]
         result.error = result.error or " | ".join(tail)
         sys.stderr.write(stderr.decode(errors="replace")[-2000:])
     return result
+
+
+def _stop_phases(log: str) -> tuple[float, float]:
+    """(signal -> final save, final save) in seconds, from the log's HH:MM:SS.mmm stamps (UTC)."""
+    stamps: dict[str, float] = {}
+    for line in log.splitlines():
+        for marker in ("signal received", "final save: ", "map and GP state saved"):
+            if marker in line and marker not in stamps:
+                clock, _, _ = line.partition(" ")
+                try:
+                    hours, minutes, seconds = clock.split(":")
+                    stamps[marker] = int(hours) * 3600 + int(minutes) * 60 + float(seconds)
+                except ValueError:
+                    continue
+    nan = float("nan")
+    signal_s, save_s = stamps.get("signal received", nan), stamps.get("final save: ", nan)
+    saved_s = stamps.get("map and GP state saved", nan)
+    return (save_s - signal_s) % 86400.0, (saved_s - save_s) % 86400.0
 
 
 async def bench(rounds: int) -> list[Round]:
@@ -181,6 +204,7 @@ async def bench(rounds: int) -> list[Round]:
                 print(
                     f"round {index + 1:2d}: {'started' if result.started else 'FAILED '}"
                     f"  start {result.start_s:6.1f} s  stop {result.stop_s:5.1f} s"
+                    f" (shutdown {result.shutdown_s:4.1f} s, save {result.save_s:4.1f} s)"
                     f"  exit {result.exit_code}  {result.error}",
                     flush=True,
                 )
@@ -200,10 +224,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     clean = sum(r.exit_code == 0 for r in results)
     starts = sorted(r.start_s for r in results if r.started)
     median = starts[len(starts) // 2] if starts else float("nan")
+    stops = sorted(r.stop_s for r in results if r.exit_code == 0)
+    median_stop = stops[len(stops) // 2] if stops else float("nan")
     print(
         f"started {started} of {args.rounds}; exit 0 after SIGTERM {clean} of {args.rounds}; "
-        f"median start {median:.1f} s; wall {time.monotonic() - began:.0f} s; "
-        f"load average {os.getloadavg()[0]:.1f}"
+        f"median start {median:.1f} s; median stop {median_stop:.1f} s; "
+        f"wall {time.monotonic() - began:.0f} s; load average {os.getloadavg()[0]:.1f}"
     )
     return 0 if started == clean == args.rounds else 1
 

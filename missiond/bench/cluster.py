@@ -95,7 +95,9 @@ def _client(jobs: int, scheduler: str | None) -> Iterator[Any]:
         threads_per_worker=1,  # one run per process: torch and BLAS are told one thread each
         processes=True,
         host=LOOPBACK,
-        dashboard_address=None,
+        # The scheduler's HTTP endpoints (health, metrics; the dashboard where bokeh is installed) on a free
+        # loopback port: None means 8787 (a warning when taken), and ":PORT" would mean every interface.
+        dashboard_address=f"{LOOPBACK}:0",
         memory_limit=0,  # as the process pool it replaces: a large ExactGP run is not killed and retried
         silence_logs=logging.ERROR,  # a worker killed at close on a loaded machine is no news
     )

@@ -54,7 +54,7 @@ def scheduler() -> Iterator[str]:
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address=None,
+        dashboard_address="127.0.0.1:0",
         memory_limit=0,
     ) as cluster:  # type: ignore[no-untyped-call]
         address = str(cluster.scheduler_address)

@@ -8,6 +8,7 @@ attributes naming the method, its hyperparameters and the missiond version.
 
 from __future__ import annotations
 
+import importlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -43,6 +44,16 @@ class MapMetadata:
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     title: str = "missiond survey map"
+
+
+def preload_writers() -> None:
+    """Import the writers' libraries now (GDAL, HDF5: about 80 MB resident) rather than at the end.
+
+    The daemon calls it at start-up: a mission's memory is then what it will need at its final save,
+    and a boat short of memory finds out before the survey, not while writing its last map.
+    """
+    for name in ("rasterio", "rasterio.crs", "xarray", "h5netcdf"):
+        importlib.import_module(name)
 
 
 def write_geotiff(path: str | Path, grid: MapGrid, metadata: MapMetadata | None = None) -> Path:

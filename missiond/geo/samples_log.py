@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import math
+from array import array
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -72,7 +73,9 @@ class SampleLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
         # A resumed mission appends to its log; the rows already there are kept for the NetCDF too.
-        self._rows: list[tuple[float, float, float, float, int]] = [] if fresh else _read_rows(self.path)
+        self._columns = _Columns()
+        for row in [] if fresh else _read_rows(self.path):
+            self._columns.add(*row)
         self._stream: IO[str] = self.path.open("a", newline="", encoding="utf-8")
         self._writer = csv.writer(self._stream)
         if fresh:
@@ -106,12 +109,12 @@ class SampleLog:
             )
         )
         self._stream.flush()
-        self._rows.append((time_s, x_m, y_m, value, int(fix_quality)))
+        self._columns.add(time_s, x_m, y_m, value, int(fix_quality))
         return True
 
     def table(self) -> SampleTable:
         """Every sample in the log, those an earlier run of a resumed mission wrote included."""
-        return _table(self._rows)
+        return self._columns.table()
 
     def close(self) -> None:
         """Flush and close the file."""
@@ -130,6 +133,34 @@ class SampleLog:
 def read_samples_csv(path: str | Path) -> SampleTable:
     """A sample log read back (after a restart, or for `missiond map`); torn or foreign rows are skipped."""
     return _table(_read_rows(Path(path)))
+
+
+class _Columns:
+    """The samples kept for the NetCDF as five packed columns: 40 bytes a sample, not a tuple's ~180.
+
+    A day at 5 Hz is 432,000 samples: 17 MB here, 78 MB as tuples of Python numbers.
+    """
+
+    def __init__(self) -> None:
+        self.t, self.x, self.y, self.v = (array("d") for _ in range(4))
+        self.q = array("q")
+
+    def add(self, time_s: float, x_m: float, y_m: float, value: float, fix_quality: int) -> None:
+        self.t.append(time_s)
+        self.x.append(x_m)
+        self.y.append(y_m)
+        self.v.append(value)
+        self.q.append(fix_quality)
+
+    def table(self) -> SampleTable:
+        if not self.t:
+            return SampleTable.empty()
+
+        def floats(column: array[float]) -> FloatArray:
+            return np.frombuffer(column, dtype=np.float64).copy()
+
+        quality = np.frombuffer(self.q, dtype=np.int64).copy()
+        return SampleTable(floats(self.t), floats(self.x), floats(self.y), floats(self.v), quality)
 
 
 def _table(rows: list[tuple[float, float, float, float, int]]) -> SampleTable:

@@ -27,6 +27,7 @@ from missiond.clock import ScaledClock
 from missiond.config import ConfigError, MissionConfig
 from missiond.field import build_field
 from missiond.geo import SurveyRecorder
+from missiond.geo.map_files import preload_writers
 from missiond.mission.boat import connect_boat, refuse_outside_fence, sensor_name
 from missiond.mission.builders import build_planner
 from missiond.mission.commands import CommandDesk
@@ -156,6 +157,7 @@ class MissionRunner:
         planner = ProcessPlanner(config)
         stack.callback(planner.close)
         warming = asyncio.ensure_future(asyncio.to_thread(planner.warm_up))  # in parallel, too
+        writers = asyncio.ensure_future(asyncio.to_thread(preload_writers))  # the final save's memory, now
         ingest = self._ingest(bus, mapper)
         self.aggregator.ignored = lambda: dict(ingest.ignored)
         map_server = MapServer(self.workspace, limits=MapLimits.of(config.zenoh))
@@ -184,6 +186,7 @@ class MissionRunner:
             clock_scale=clock.scale,
         )
         await warming
+        await writers
         mapper.on_update = lambda belief: self._on_update(belief, report, reporter)
         desk = command_desk(follower, clock)
         reporter.serve(desk.answer if config.zenoh.allow_commands else None)

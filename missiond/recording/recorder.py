@@ -8,12 +8,14 @@ waits for its recording. Counters are read by the loop for the status (`figures(
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
 import threading
 from collections import Counter, deque
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -182,12 +184,28 @@ class Recorder:
             return
         for name, payload, t_ns in messages:
             if self.file is not None:
-                self.file.write(name, payload, t_ns)
+                self._guard("recording", partial(self.file.write, name, payload, t_ns))
             if self.view is not None:
-                self.view.write(name, payload, t_ns)
+                self._guard("viewer", partial(self.view.write, name, payload, t_ns))
 
     def _tick(self) -> None:
         if self.file is not None:
-            self.file.tick()
+            self._guard("recording", self.file.tick)
         if self.view is not None:
-            self.view.tick()
+            self._guard("viewer", self.view.tick)
+
+    def _guard(self, sink: str, write: Callable[[], None]) -> None:
+        """A sink that fails (a full disk, a server gone) is given up, with the reason; the other goes on."""
+        try:
+            write()
+        except (OSError, RuntimeError, ValueError) as exc:
+            self.problems.append(f"{sink}: {exc}")
+            logger.error("%s stopped: %s", sink, exc)
+            if sink == "recording" and self.file is not None:
+                file, self.file = self.file, None
+                with contextlib.suppress(OSError, RuntimeError, ValueError):
+                    file.close()
+            elif sink == "viewer" and self.view is not None:
+                view, self.view = self.view, None
+                with contextlib.suppress(OSError, RuntimeError, ValueError):
+                    view.close()

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from missiond.recording import Header, Job, Recorder, RecordingOptions, ViewerOptions, iter_recorded
+from missiond.recording import Header, Job, McapFile, Recorder, RecordingOptions, ViewerOptions, iter_recorded
 from missiond.recording import channels as ch
 from tests.recording.support import messages_by_chunk_end
 
@@ -206,3 +206,28 @@ def test_a_queue_that_does_not_drain_in_time_is_dropped_and_the_file_closed(tmp_
     with path.open("rb") as stream:
         assert make_reader(stream).get_summary() is not None
     assert [m.json()["sample_id"] for m in iter_recorded(path)] == list(range(written))
+
+
+class _FullDisk(McapFile):
+    """The file's edge fails as a full disk does, after a few messages."""
+
+    left = 3
+
+    def write(self, topic: str, payload: bytes, t_ns: int) -> None:
+        if self.left == 0:
+            raise OSError(28, "No space left on device")
+        self.left -= 1
+        super().write(topic, payload, t_ns)
+
+
+def test_a_file_that_fails_is_given_up_with_the_reason_and_the_recorder_goes_on(tmp_path: Path) -> None:
+    """A write error closes the file (readable, what it had), says why, and later offers are harmless."""
+    path = tmp_path / "mission.mcap"
+    recorder = Recorder(RecordingOptions(), ViewerOptions(), None, _header())
+    recorder.file = _FullDisk(path, RecordingOptions(), _header())
+    _samples(recorder, 0, 10)
+    recorder.close()
+    figures = recorder.figures()
+    assert figures["file"] == ""
+    assert figures["problems"] == ["recording: [Errno 28] No space left on device"]
+    assert [m.json()["sample_id"] for m in iter_recorded(path)] == [0, 1, 2]

@@ -10,15 +10,42 @@
 
 Layering: a domain package beside `gp` and `planning`; it imports only `options` and the foxglove SDK and
 takes plain numbers, so any layer above (the mission, a replay) writes the same file. The mission's
-adapter is `missiond.mission.recorder_task`.
+adapter is `missiond.mission.recorder_task`. Names are imported lazily (module `__getattr__`), so
+`missiond.recording.options` loads without the SDK: reading a config never pulls in foxglove or mcap.
 """
 
-from missiond.recording.channels import TOPICS, Header, MapGeometry, Topic, geometry_over
-from missiond.recording.mcap_writer import FILE_NAME, McapFile, next_segment, segment_paths
-from missiond.recording.options import RecordingOptions, ViewerOptions
-from missiond.recording.reader import Recorded, iter_mission, iter_recorded
-from missiond.recording.recorder import Job, Message, Recorder
-from missiond.recording.viewer import LiveView
+from typing import TYPE_CHECKING
+
+from missiond.lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from missiond.recording.channels import TOPICS, Header, MapGeometry, Topic, geometry_over
+    from missiond.recording.mcap_writer import FILE_NAME, McapFile, next_segment, segment_paths
+    from missiond.recording.options import RecordingOptions, ViewerOptions
+    from missiond.recording.reader import Recorded, iter_mission, iter_recorded
+    from missiond.recording.recorder import Job, Message, Recorder
+    from missiond.recording.viewer import LiveView
+
+_WHERE: dict[str, str] = {
+    "FILE_NAME": "mcap_writer",
+    "TOPICS": "channels",
+    "Header": "channels",
+    "Job": "recorder",
+    "LiveView": "viewer",
+    "MapGeometry": "channels",
+    "McapFile": "mcap_writer",
+    "Message": "recorder",
+    "Recorded": "reader",
+    "Recorder": "recorder",
+    "RecordingOptions": "options",
+    "Topic": "channels",
+    "ViewerOptions": "options",
+    "geometry_over": "channels",
+    "iter_mission": "reader",
+    "iter_recorded": "reader",
+    "next_segment": "mcap_writer",
+    "segment_paths": "mcap_writer",
+}
 
 __all__ = [
     "FILE_NAME",
@@ -40,3 +67,6 @@ __all__ = [
     "next_segment",
     "segment_paths",
 ]
+
+
+__getattr__ = lazy_exports(__name__, _WHERE, globals())

@@ -17,7 +17,12 @@ import pytest
 from missiond.gp import load_state
 from tests.daemon.support import REPO_ROOT, balanced, daemon, run_args
 
-pytestmark = [pytest.mark.network, pytest.mark.slow]
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1500)]
+STARTED_S = 400.0
+"""Wall seconds for a daemon to start and learn its first batches: on a loaded 2-core machine the GP
+worker's torch import alone took over 90 s (load average 20). Only a failing test waits this long."""
+ENDED_S = 400.0
+"""Wall seconds for a daemon to exit, after a signal or at its mission's end (loaded machine)."""
 
 
 def _database(state_dir: Path) -> sqlite3.Connection:
@@ -71,11 +76,11 @@ async def test_sigterm_holds_then_learns_then_checkpoints_and_exits_0(tmp_path: 
     messages: list[str] = []
     listener = asyncio.create_task(_listen(sock, messages))
     async with daemon(state, env=env, mission__duration_s=3000.0) as (run, _):
-        await run.wait_status(lambda s: s["gp_updates"] >= 3, timeout_s=90)
+        await run.wait_status(lambda s: s["gp_updates"] >= 3, timeout_s=STARTED_S)
         await asyncio.sleep(1.5)  # at least one watchdog period after the mission is up
         run.signal(signal.SIGTERM)
         # The 10 s promise is bench_daemon's to measure; a loaded machine only makes this wait longer.
-        code = await run.wait(timeout_s=120.0)
+        code = await run.wait(timeout_s=ENDED_S)
     log = run.log_tail(20000)
     assert code == 0, log
     signalled = log.index("signal received")
@@ -102,7 +107,7 @@ async def test_second_signal_exits_within_2_s_with_the_checkpoint_intact(tmp_pat
     """A second SIGTERM right after the first: a forced exit (non-zero), the database consistent."""
     state = tmp_path / "state"
     async with daemon(state, mission__duration_s=3000.0) as (run, _):
-        await run.wait_status(lambda s: s["gp_updates"] >= 2, timeout_s=90)
+        await run.wait_status(lambda s: s["gp_updates"] >= 2, timeout_s=STARTED_S)
         run.signal(signal.SIGTERM)
         await asyncio.sleep(0.05)
         run.signal(signal.SIGTERM)
@@ -120,7 +125,9 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
     """SIGKILL mid-mission leaves no child behind; a plain rerun is refused; `--resume` finishes it."""
     state = tmp_path / "state"
     async with daemon(state, mission__duration_s=180.0) as (run, _):
-        last = await run.wait_status(lambda s: s["samples_accepted"] >= 150 and s["gp_updates"] >= 2, 90)
+        last = await run.wait_status(
+            lambda s: s["samples_accepted"] >= 150 and s["gp_updates"] >= 2, STARTED_S
+        )
         os.kill(run.process.pid, signal.SIGKILL)
         await run.wait(timeout_s=30.0)
         assert await _group_gone(run.process.pid, timeout_s=30.0), "a child outlived the killed daemon"
@@ -140,10 +147,12 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
     assert len(refused.stderr.strip().splitlines()) == 1
 
     async with daemon(state, "--resume", mission__duration_s=180.0) as (resumed, _):
-        first = await resumed.wait_status(lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=90)
+        first = await resumed.wait_status(
+            lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=STARTED_S
+        )
         assert first["resumed"] is True
         assert first["mission_time_s"] >= last["mission_time_s"] - 1.0
-        code = await resumed.wait(timeout_s=120)
+        code = await resumed.wait(timeout_s=ENDED_S)
     assert code == 0, resumed.log_tail()
     summary = json.loads((state / "status.json").read_text())
     assert summary["phase"] == "done"
@@ -168,7 +177,7 @@ async def test_a_backlog_the_drain_bound_leaves_is_stopped_not_done_and_resume_l
     resumable; `--resume` drives no further, takes no new sample, learns them all, and is `done`."""
     state = tmp_path / "state"
     async with daemon(state, mission__duration_s=60.0, mission__drain_timeout_s=0.0) as (run, _):
-        code = await run.wait(timeout_s=120)
+        code = await run.wait(timeout_s=ENDED_S)
     assert code == 3, run.log_tail()
     over = json.loads((state / "status.json").read_text())
     backlog = over["samples_accepted"] - over["samples_used"]
@@ -179,7 +188,7 @@ async def test_a_backlog_the_drain_bound_leaves_is_stopped_not_done_and_resume_l
     assert _meta(state, "state") == "running"
 
     async with daemon(state, "--resume", mission__duration_s=60.0) as (resumed, _):
-        code = await resumed.wait(timeout_s=120)
+        code = await resumed.wait(timeout_s=ENDED_S)
     assert code == 0, resumed.log_tail()
     done = json.loads((state / "status.json").read_text())
     assert done["phase"] == "done"

@@ -65,6 +65,7 @@ POSTERIOR_QUEUE = 8
 RESEND_S = 1.0
 """Wall seconds without a reply after which batches in flight are put on the bus again."""
 SUPERVISE_S = 0.2
+REPLY_KINDS = ("batch", "ready", "busy")
 START_TIMEOUT_S = 180.0
 """Wall seconds a (re)started worker may take to answer at all, when that is more than the stall bound:
 measured at a load average of 20 on two cores, a worker at nice 10 took 62-68 s to import torch and
@@ -300,6 +301,12 @@ class Mapper:
         if reply.pid != self.status.worker_pid:
             # A replaced worker's late reply: the new worker started from the checkpoint taken before
             # it and learns these batches again, so taking this one would learn them twice.
+            return
+        if reply.kind not in REPLY_KINDS:
+            self._reject("unknown reply kind")  # a worker of another version (spawn imports the code anew)
+            return
+        if reply.kind == "busy":  # a long update under way: not a stall, and nothing to resend
+            self._last_reply_wall = time.monotonic()
             return
         if reply.rejected != self._worker_rejected.get(reply.pid, {}):
             self._worker_rejected[reply.pid] = dict(reply.rejected)

@@ -35,7 +35,7 @@ import threading
 import time
 import zipfile
 from collections import Counter
-from collections.abc import Callable, MutableMapping
+from collections.abc import Callable, Iterator, MutableMapping
 from typing import Any
 
 import numpy as np
@@ -56,6 +56,8 @@ RESEND_REPLY_S = 0.5
 """A burst of resends is answered once: the newest reply settles them all."""
 SETTLE_IDS = 256
 """Ids a reply lists (the newest): enough to settle any run of lost replies short of a dead link."""
+BUSY_PERIOD_S = 0.5
+"""While an update runs, a sealed `busy` reply this often: a long (merged) update is not a stall."""
 INBOX_SIZE = 4096
 """Authentic batches queued at most (a lost one is resent by the daemon); only sealed ones get in."""
 
@@ -69,7 +71,8 @@ class WorkerReply:
     batch_id: int
     ok: bool
     kind: str = "batch"
-    """`batch`, or `ready`: sent while the worker waits for its first batch (batch_id is the next id)."""
+    """`batch`; `ready`: sent while the worker waits for its first batch (batch_id is the next id);
+    `busy`: sent while an update runs (batch_id is the first it learns)."""
     error: str = ""
     seconds: float = 0.0
     n_batch: int = 0
@@ -257,6 +260,7 @@ def _serve(spec: WorkerSpec, regressor: Any, inbox: _Inbox, put: Callable[..., N
     last: bytes | None = None
     last_resent_s = 0.0
     heard = False
+    heartbeat = _Heartbeat(put)
     while os.getppid() == spec.parent_pid:
         if not heard:  # until the daemon is heard from, say we are here (a first put may be lost)
             ready = WorkerReply(next_id, ok=True, kind="ready", pid=os.getpid(), rejected=inbox.rejected())
@@ -277,7 +281,8 @@ def _serve(spec: WorkerSpec, regressor: Any, inbox: _Inbox, put: Callable[..., N
                 resent = True
             else:
                 waiting[batch_id] = (x, y)
-        outcome = learn_backlog(regressor, waiting, next_id)
+        with heartbeat.busy(next_id):
+            outcome = learn_backlog(regressor, waiting, next_id)
         if outcome is None:
             if resent and last is not None and time.monotonic() - last_resent_s >= RESEND_REPLY_S:
                 put(last)
@@ -293,6 +298,43 @@ def _serve(spec: WorkerSpec, regressor: Any, inbox: _Inbox, put: Callable[..., N
         )
         last = encode_reply(outcome)
         put(last)
+
+
+class _Heartbeat:
+    """A thread that says `busy` every `BUSY_PERIOD_S` while the main thread is in an update.
+
+    A merged backlog on a loaded machine took longer than `mission.worker_timeout_s` (measured: 2,282
+    samples at a load average of 30), and a worker restarted for it starts the same update again, for
+    ever. A stopped or dead process says nothing, so a real stall is still seen.
+    """
+
+    def __init__(self, put: Callable[..., None]) -> None:
+        self._put = put
+        self._learning: int | None = None
+        self._wake = threading.Event()
+        threading.Thread(target=self._run, name="worker heartbeat", daemon=True).start()
+
+    @contextlib.contextmanager
+    def busy(self, batch_id: int) -> Iterator[None]:
+        """Beat while the body runs (it learns from `batch_id` on)."""
+        self._learning = batch_id
+        self._wake.set()
+        try:
+            yield
+        finally:
+            self._learning = None
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            while (batch_id := self._learning) is not None:
+                time.sleep(BUSY_PERIOD_S)
+                if self._learning == batch_id:
+                    self._put(
+                        encode_reply(WorkerReply(batch_id, ok=True, kind="busy", pid=os.getpid())),
+                        block=False,
+                    )
 
 
 def backlog(waiting: Batches, next_id: int) -> list[int]:

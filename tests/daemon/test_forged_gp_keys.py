@@ -218,8 +218,14 @@ async def test_a_posterior_becomes_a_checkpoint_only_when_its_ids_count_and_stat
         assert (status.gp_updates, status.worker_merged_updates, status.worker_batches_merged) == (2, 1, 2)
         assert ledger.in_flight() == []
         assert ledger.balanced()
+        before = dict(status.worker_rejected_messages)
+        await mapper._take(WorkerReply(3, ok=True, kind="busy", pid=4242))  # a long update under way
+        assert (status.gp_updates, status.worker_rejected_messages) == (2, before)
+        await mapper._take(WorkerReply(3, ok=True, kind="newer", pid=4242, n_batch=5, state=state))
+        assert status.worker_rejected_messages == {**before, "unknown reply kind": 1}
+        before = dict(status.worker_rejected_messages)
         await mapper._take(good)  # its second answer (a resend's) changes nothing
-        assert (status.gp_updates, sum(status.worker_rejected_messages.values())) == (2, 3)
+        assert (status.gp_updates, status.worker_rejected_messages) == (2, before)
     finally:
         store.close()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import os
+import queue
 
 import numpy as np
 import pytest
@@ -13,7 +14,14 @@ from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.bus.sealed import Opener, Sealer, new_secret
 from missiond.config import load_config
 from missiond.mission.samples import Batch, Sample
-from missiond.mission.worker import WorkerReply, WorkerSpec, decode_reply, encode_batch, worker_main
+from missiond.mission.worker import (
+    WorkerReply,
+    WorkerSpec,
+    _Heartbeat,
+    decode_reply,
+    encode_batch,
+    worker_main,
+)
 from missiond.ports import free_tcp_port
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
@@ -71,7 +79,7 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
         try:
 
             async def next_batch_reply() -> WorkerReply:
-                while (reply := await asyncio.wait_for(replies.get(), 120)).kind == "ready":
+                while (reply := await asyncio.wait_for(replies.get(), 120)).kind in ("ready", "busy"):
                     pass
                 return reply
 
@@ -122,3 +130,12 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
             listener.cancel()
             process.kill()
             await asyncio.to_thread(process.join, 10)
+
+
+def test_the_heartbeat_says_busy_while_an_update_runs() -> None:
+    """A long (merged) update is announced as `busy` with the first batch it learns: not a stall."""
+    beats: queue.Queue[bytes] = queue.Queue()
+    heartbeat = _Heartbeat(lambda payload, block=True: beats.put(payload))
+    with heartbeat.busy(7):
+        beat = decode_reply(beats.get(timeout=60))  # the body waits for it: an update that lasts
+    assert (beat.kind, beat.batch_id, beat.ok, beat.pid) == ("busy", 7, True, os.getpid())

@@ -5,8 +5,10 @@ already going. `FleetPlanner` wraps any planner and, given the other boats' posi
 their routes they have not driven yet (`PeerRoute`), changes two things of each plan:
 
 - **The belief** (`RoutesToCome`): the others' routes are samples to come. Their variance reduction is
-  counted before they are measured, by pseudo-inputs every `route_spacing_m` along each route (and on
-  the straight line on to the peer's x*, where its planner is heading), combined with the map's own
+  counted before they are measured, by pseudo-inputs every `route_spacing_m` along each route (with
+  `count_goal`, also on the straight line on to the peer's x*: off by default, it measured worse,
+  docs/benchmarks/fleet.md: the line to x* is crossed out as known long before it is driven, and the
+  other boats are pushed to the edges of the field), combined with the map's own
   posterior as a Bayesian committee machine combines two experts on one prior (Tresp 2000):
   1/var = 1/var_map + 1/var_routes - 1/s, where var_routes is the prior's variance given the
   pseudo-inputs alone and s the prior variance. The map's `predict` gives no covariances, so the exact
@@ -70,7 +72,7 @@ class CoordinationOptions(Options):
         2.0, 0.0, 1000.0, open_low=True, doc="one sample to come every this far along another boat's route"
     )
     count_goal: bool = option(
-        True, doc="count the straight line from another boat's route end on to its x* as route to come"
+        False, doc="count the straight line from another boat's route end on to its x* as route to come"
     )
     prior_lengthscale_m: float = option(
         10.0, 0.0, 100000.0, open_low=True, doc="lengthscale of the routes' samples before the map has one"

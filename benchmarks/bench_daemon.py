@@ -10,7 +10,7 @@ Goals: loop lag p99 < 50 ms, map query p99 < 50 ms, 500 Hz ingested with nothing
 missed deadline at scaled:20, and the 2000 s Swan mission at scaled:50 with every 10 s batch learned on
 its own (one update per batch, none failed) and no missed deadline. Exit 1 when a goal fails.
 
-The `bigmap` case (`--only bigmap`) is the default mission (1200 s at scaled:20) asked for the largest
+The `bigmap` case (`--only bigmap`) is the default mission (2400 s at scaled:20) asked for the largest
 grids the `map` key takes while it runs: `map?res=1000;format=json`, then `format=npz`, in turn, each
 awaited (the daemon renders them in its map renderer's process, bounded by `zenoh.map_*`). Goals: every
 query answered (a grid, or a reply_err naming its `zenoh.map_*` bound), loop lag p99 < 50 ms and no
@@ -172,12 +172,12 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
         began = time.perf_counter()
         replies = await bus.query(KEYS.map + f"?res=1000;format={fmt}", timeout_s=BIG_MAP_WAIT_S)
         seconds = time.perf_counter() - began
-        if not replies:
+        if not replies:  # the daemon answers or refuses within map_timeout_s: it has stopped serving
             run.big_maps.append((fmt, False, seconds, 0, "no reply"))
-        else:
-            reply = replies[0]
-            text = "" if reply.ok else reply.payload.decode(errors="replace")
-            run.big_maps.append((fmt, reply.ok, seconds, len(reply.payload) if reply.ok else 0, text))
+            break
+        reply = replies[0]
+        text = "" if reply.ok else reply.payload.decode(errors="replace")
+        run.big_maps.append((fmt, reply.ok, seconds, len(reply.payload) if reply.ok else 0, text))
         await asyncio.sleep(0.5)
 
 
@@ -371,7 +371,7 @@ async def main() -> int:
         runs.append(swan)
     goals = _report(runs) if runs else []
     if args.only in (None, "bigmap"):
-        big = Run("bigmap", "configs/default.toml", "scaled:20", 1200.0)
+        big = Run("bigmap", "configs/default.toml", "scaled:20", 2400.0)
         await _mission(big, probe=False)
         big_goals = _report_big_maps(big)
         for ok, text in big_goals:

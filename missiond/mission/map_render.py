@@ -35,7 +35,8 @@ logger = logging.getLogger(__name__)
 
 RENDER_NICENESS = 10
 """Below the daemon: a map a client waits for matters less than the next plan."""
-STOP_TIMEOUT_S = 2.0
+STOP_TIMEOUT_S = 10.0
+"""A killed child exits at once, but on a loaded machine it may take seconds to be scheduled and reaped."""
 
 
 class MapRenderError(MapQueryError):

@@ -237,7 +237,7 @@ async def _mission(run: Run, *, probe: bool) -> None:
             if run.viewer:
                 up = await _wait_status(statuses, lambda s: (s.get("recording") or {}).get("viewer"), 120)
                 live = asyncio.create_task(_watch_live(up["recording"]["viewer"], run))
-            await _wait_status(statuses, lambda s: s["gp_updates"] >= 1, 120)
+            await _wait_status(statuses, lambda s: s["gp_updates"] >= 1, 300)  # slow imports under load
             stop = asyncio.Event()
             queries = _query_big_maps if run.name == "bigmap" else _query_map
             querying = asyncio.create_task(queries(bus, run, stop))

@@ -33,6 +33,11 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIGS = {"synthetic": "configs/bench-synthetic.toml", "swan": "configs/bench-swan.toml"}
 DOC = REPO / "docs" / "benchmarks" / "fleet.md"
 SPLIT_GOAL = 1.1
+ABLATIONS = {
+    "fleet-synthetic-goal": "### Ablation: the line on to the other boat's x* counted too "
+    "(`--set fleet.count_goal=true`)"
+}
+"""Run directories of variants (not run by this script, not counted in its exit code), shown if present."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -62,6 +67,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         verdicts, misses = goals(records)
         failed += misses
         sections.append(((out / "summary.md").read_text(), verdicts))
+    for name, label in ABLATIONS.items():  # measured once by hand, shown beside the tables
+        out = REPO / "runs" / name
+        if (out / "results.json").exists():
+            records = json.loads((out / "results.json").read_text())["runs"]
+            sections.append((f"{label}\n\n{(out / 'summary.md').read_text()}", goals(records)[0]))
     DOC.write_text(page(sections))
     print(f"wrote {DOC.relative_to(REPO)}; {failed} goal(s) failed")
     return 1 if failed else 0

@@ -16,8 +16,9 @@ their routes they have not driven yet (`PeerRoute`), changes two things of each 
   independent places, never raising a variance and never below zero.
 - **The workspace**: every peer's position and route, dilated by `separation_m`, is an obstacle for
   this plan (a collision-like constraint on every candidate edge, on sampling and on x*). A start
-  already inside such a zone (the peer planned across our route's end after we planned it) gets a disc
-  of `separation_m` cut out of the zone, so the boat can leave it; it is counted (`starts_in_zone`).
+  already inside such a zone (the other boat's survey, planned alone, crossed our route's end) keeps
+  from that boat at least 0.9 of its distance now, so the plan never brings the boats closer; it is
+  counted (`starts_in_zone`).
 
 The kernel of the pseudo-inputs is the map's: its `hyperparameters` (lengthscale, outputscale, noise)
 and `kernel` name are read by attribute, as `learned_noise_var` does, so planning does not import the GP
@@ -59,6 +60,9 @@ MAX_PSEUDO_INPUTS = 1500
 """Pseudo-inputs at most (the spacing is widened to fit): bounds the m x m Cholesky of a plan."""
 
 _JITTER = 1e-8
+
+ESCAPE_FRACTION = 0.9
+"""A start within `separation_m` of a peer keeps this fraction of its distance now from that peer."""
 
 
 @dataclass(frozen=True)
@@ -245,16 +249,20 @@ class FleetPlanner:
             self.inner.workspace = self.workspace
 
     def _workspace_around(self, root: FloatArray) -> Workspace:
-        """The workspace less every peer's zone; a zone holding the root loses a disc around it."""
-        separation = self.options.separation_m
-        if separation <= 0.0:
+        """The workspace less every peer's zone; a start already too close only may not come closer."""
+        zones = []
+        for peer in self.peers:
+            separation = self.options.separation_m
+            now_m = min_separation_m(root.reshape(1, 2), peer)
+            if now_m < separation:  # e.g. the other boat's survey crossed our route's end
+                self.starts_in_zone += 1
+                separation = ESCAPE_FRACTION * now_m
+            if separation > 0.0:
+                zones.append(peer.keep_out(separation))
+        if not zones:
             return self.workspace
-        zone = shapely.union_all([p.keep_out(separation) for p in self.peers])
-        if zone.covers(Point(root)):
-            self.starts_in_zone += 1
-            zone = zone.difference(Point(root).buffer(separation, quad_segs=QUAD_SEGS))
         try:
-            return self.workspace.excluding(zone)
+            return self.workspace.excluding(shapely.union_all(zones))
         except PlanningError as exc:  # the peers' zones cover all the water: plan as if alone
             logger.warning("the other boats' zones leave no free space (%s); planning without them", exc)
             return self.workspace

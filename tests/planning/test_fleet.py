@@ -83,12 +83,15 @@ def test_no_edge_comes_within_the_separation(seed: int) -> None:
     assert min_separation_m(alone.waypoints, peer) < 12.0  # the constraint is what kept it away
 
 
-def test_a_start_inside_a_zone_is_left_and_counted() -> None:
-    """A start within the separation of another route still plans (a way out is cut) and is counted."""
-    fleet = FleetPlanner(_planner(0), CoordinationOptions(separation_m=10.0))
-    route = fleet.plan_among([WEST], (30.0, 50.0), ConstantBelief(1.0), 400.0)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_start_inside_a_zone_plans_but_comes_no_closer(seed: int) -> None:
+    """A start 5 m from another route (separation 10 m) still plans, never nearer than 0.9 x 5 m; counted."""
+    fleet = FleetPlanner(_planner(seed), CoordinationOptions(separation_m=10.0))
+    pull = BumpBelief((22.0, 60.0), width_m=6.0)  # the unknown place lies across the other route
+    route = fleet.plan_among([WEST], (30.0, 50.0), pull, 400.0)
     assert not route.is_empty
     assert fleet.starts_in_zone == 1
+    assert min_separation_m(route.waypoints, WEST) >= 0.9 * 5.0 - 1e-6
 
 
 def test_without_peers_the_plan_is_the_inner_planners() -> None:

@@ -6,8 +6,9 @@ and of its GP worker (the pid the status names), and of the daemon's other child
 SITL, map renderer). At the end it writes the figures to `docs/benchmarks/soak.md`.
 
 Goal: for the daemon and for the worker, RSS after the first 10 % of the mission grows by less than
-10 % (the largest RSS from the 10 % mark to the end of the drain, over the RSS at the mark); the
-mission ends `done`. Exit 1 when a goal fails.
+10 % (the largest RSS from the 10 % mark to the end of the drain, over the RSS at the mark; the mark
+waits for the first GP update when that comes later, as it does on a loaded machine); the mission ends
+`done`. Exit 1 when a goal fails.
 
     .venv/bin/python benchmarks/bench_soak.py [--mission-s 14400] [--clock scaled:40] [--no-write]
 """
@@ -148,7 +149,11 @@ async def run(soak: Soak) -> None:
 
 
 def _at_mark(samples: list[Sample], mark_s: float) -> Sample | None:
-    return next((s for s in samples if s.mission_s >= mark_s and s.worker_mb == s.worker_mb), None)
+    """The first sample past the 10 % mark with a model learned (on a loaded machine the first update
+    can come later than the mark: the step to holding a posterior is not growth)."""
+    return next(
+        (s for s in samples if s.mission_s >= mark_s and s.updates >= 1 and s.worker_mb == s.worker_mb), None
+    )
 
 
 def _growth(samples: list[Sample], mark: Sample, name: str) -> tuple[float, float]:
@@ -186,7 +191,8 @@ def report(soak: Soak) -> tuple[list[str], list[tuple[bool, str]]]:
         at, peak = _growth(soak.samples, mark, name)
         growth = peak / at - 1.0
         text = (
-            f"{name} RSS at the 10 % mark ({mark.mission_s:.0f} s) {at:.0f} MB, largest after it"
+            f"{name} RSS at the mark ({mark.mission_s:.0f} s, {mark.updates} updates) {at:.0f} MB,"
+            " largest after"
             f" {peak:.0f} MB: {growth:+.1%} (< {GROWTH_LIMIT:.0%})"
         )
         lines.append(text)
@@ -226,7 +232,8 @@ One real `missiond run configs/default.toml` process: a {soak.mission_s:.0f} s m
 (the path budget raised so that time ends it). Once a wall second the script asks `status` and
 `map?res=100` and reads the RSS (psutil) of the daemon, of its GP worker, and of its other children
 together (planner, SITL, map renderer). Goal: from the 10 % mark of the mission to the end of the
-drain, the daemon's and the worker's RSS grow by less than {GROWTH_LIMIT:.0%} over their RSS at the mark.
+drain, the daemon's and the worker's RSS grow by less than {GROWTH_LIMIT:.0%} over their RSS at the mark
+(the mark waits for the first GP update when that comes later: holding a posterior is not growth).
 
 ## Results (commit {commit}, load average at the end {load}; the machine is shared)
 

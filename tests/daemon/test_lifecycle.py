@@ -132,6 +132,10 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
         await run.wait(timeout_s=30.0)
         assert await _group_gone(run.process.pid, timeout_s=30.0), "a child outlived the killed daemon"
         reported = max(s["samples_accepted"] for s in run.statuses)
+        # The progress a resume starts from is saved before each status is published, after the one
+        # before it: the resumed time is at least the second newest status's (the newest may be later by
+        # however long the save took, 1.5 mission seconds at 20x on a loaded machine).
+        floor_s = sorted(s["mission_time_s"] for s in run.statuses)[-2]
     assert reported >= last["samples_accepted"]
 
     refused = await asyncio.to_thread(
@@ -151,7 +155,7 @@ async def test_sigkill_then_resume_keeps_every_accepted_sample(tmp_path: Path) -
             lambda s: s["phase"] in ("surveying", "mapping"), timeout_s=STARTED_S
         )
         assert first["resumed"] is True
-        assert first["mission_time_s"] >= last["mission_time_s"] - 1.0
+        assert first["mission_time_s"] >= floor_s
         code = await resumed.wait(timeout_s=ENDED_S)
     assert code == 0, resumed.log_tail()
     summary = json.loads((state / "status.json").read_text())

@@ -143,7 +143,9 @@ boats with the whole budget each. Ratios are per seed against the single boat of
 is the final map's over the water cells of the 100 x 100 grid; anytime RMSE the curve's time average
 over the row's own mission time. "closest routes" is the least distance between a planned route and
 another boat's position or route when it was planned; "closest boats" the least distance between two
-boats' fixes over the mission.
+boats' fixes over the mission; "starts in a zone" counts plans whose start lay within the separation
+of another boat (since commit 824a0b2 such a plan keeps 0.9 of its distance now from that boat; runs
+flown before it, all but the last synthetic ones here, let it cross the zone).
 
 Reproduce:
 

@@ -508,8 +508,8 @@ def summary(records: Sequence[dict[str, Any]], title: str) -> str:
         f"## {title}",
         "",
         "| row | seeds | mission s | distance m (total) | final RMSE | x one boat | anytime RMSE "
-        "| x one boat | closest routes m | closest boats m |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| x one boat | closest routes m | closest boats m | starts in a zone |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for method, runs in rows.items():
         ratio = [r["rmse"] / alone[r["seed"]]["rmse"] for r in runs if r["seed"] in alone]
@@ -520,7 +520,8 @@ def summary(records: Sequence[dict[str, Any]], title: str) -> str:
             f"| {method} | {len(runs)} | {runs[0]['mission_s']:.0f} | "
             f"{_mean([r['path_length_m'] for r in runs]):.0f} | {_ms([r['rmse'] for r in runs])} | "
             f"{_ms(ratio)} | {_ms([r['anytime_rmse'] for r in runs])} | {_ms(anytime)} | "
-            f"{f'{min(routes):.1f}' if routes else '-'} | {f'{min(boats):.1f}' if boats else '-'} |"
+            f"{f'{min(routes):.1f}' if routes else '-'} | {f'{min(boats):.1f}' if boats else '-'} | "
+            f"{sum(r.get('starts_in_zone', 0) for r in runs)} |"
         )
     seeds = sorted({r["seed"] for r in records})
     lines += ["", f"Seeds: {', '.join(map(str, seeds))}. Per seed (final RMSE):", ""]

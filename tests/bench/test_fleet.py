@@ -82,4 +82,4 @@ def test_summary_compares_each_row_with_one_boat() -> None:
         "closest_route_m": 9.5, "closest_boats_m": 12.0,
     }  # fmt: skip
     table = summary([alone, pair], "t")
-    assert "| 2 boats | 1 | 100 | 100 | 1.000 | 0.500 | 3.000 | 0.750 | 9.5 | 12.0 |" in table
+    assert "| 2 boats | 1 | 100 | 100 | 1.000 | 0.500 | 3.000 | 0.750 | 9.5 | 12.0 | 0 |" in table

@@ -145,7 +145,7 @@ def set_key(data: dict[str, Any], dotted: str, value: Any) -> None:
     for depth, part in enumerate(parts[:-1]):
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise ConfigError(".".join(parts[: depth + 1]), "is a value, not a table")
+            raise ConfigError(".".join(parts[: depth + 1]) or repr(dotted), "is a value, not a table")
         node = child
     node[parts[-1]] = value
 

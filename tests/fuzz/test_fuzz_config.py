@@ -55,11 +55,14 @@ def test_a_json_file_must_hold_a_table(tmp_path: Path, text: str) -> None:
         ("planner.epsilon=" + "[" * 3000 + "]" * 3000, "planner.epsilon"),
         ("planner.epsilon=" + "9" * 5000, "planner.epsilon"),
         ("=0.2", "--set '=0.2'"),
+        (".x=1", "'.x'"),  # under the empty key, which the file set to a value
     ],
-    ids=["nested 3,000 deep", "5,000 digits", "no key"],
+    ids=["nested 3,000 deep", "5,000 digits", "no key", "under a value"],
 )
-def test_set_items_the_fuzzer_broke_are_refused(item: str, key: str) -> None:
+def test_set_items_the_fuzzer_broke_are_refused(tmp_path: Path, item: str, key: str) -> None:
     """A `--set` value TOML cannot read, or an item without a key, is a ConfigError naming it."""
+    path = tmp_path / "mission.toml"
+    path.write_text('"" = 1\n')
     with pytest.raises(ConfigError) as raised:
-        load_config(None, [item], environ={})
+        load_config(path, [item], environ={})
     assert raised.value.key == key

@@ -94,6 +94,7 @@ class MapRenderer:
         self._ready = False
         self._sent_version: int | None = None
         self._keeper_stop = threading.Event()
+        self._closed = False
         self.renders = 0
         self.stopped = 0
         """Renders stopped past the timeout (the child killed)."""
@@ -116,6 +117,7 @@ class MapRenderer:
                 if not conn.poll(max(0.0, deadline - time.monotonic())):
                     self._stop()
                     self.stopped += 1
+                    self._start()  # warm again for the next query: its imports take seconds
                     raise MapLimitError(
                         f"map render took over zenoh.map_timeout_s = {limits.timeout_s:g} s: stopped;"
                         " ask for a smaller res or a bbox"
@@ -124,8 +126,10 @@ class MapRenderer:
                 if kind == "ok":
                     self.renders += 1
                     return conn.recv_bytes()
-            except (EOFError, OSError) as exc:
+            except (EOFError, OSError) as exc:  # OSError too when `close` shut the pipe under us
                 self._stop()
+                if self._closed:
+                    raise MapRenderError("the map renderer is closed: the daemon is stopping") from None
                 raise MapRenderError(f"the map renderer died ({type(exc).__name__}): ask again") from None
         if kind == "refused":
             raise MapLimitError(detail)
@@ -133,18 +137,22 @@ class MapRenderer:
 
     def _started(self, deadline: float, limits: MapLimits) -> Connection:
         """The pipe to a ready child, started now if there is none."""
+        if self._closed:
+            raise MapRenderError("the map renderer is closed: the daemon is stopping")
         if self._process is None or not self._process.is_alive():
             self._start()
-        assert self._conn is not None
+        conn = self._conn  # a local: `close` (from another thread) may clear the attribute meanwhile
+        if conn is None:
+            raise MapRenderError("the map renderer is closed: the daemon is stopping")
         if not self._ready:
-            if not self._conn.poll(max(0.0, deadline - time.monotonic())):
+            if not conn.poll(max(0.0, deadline - time.monotonic())):
                 raise MapLimitError(
                     f"the map renderer is still starting after zenoh.map_timeout_s = {limits.timeout_s:g} s:"
                     " ask again"
                 )
-            self._conn.recv()  # ("ready", "")
+            conn.recv()  # ("ready", "")
             self._ready = True
-        return self._conn
+        return conn
 
     def _start(self) -> None:
         import multiprocessing
@@ -176,5 +184,6 @@ class MapRenderer:
             process.join(STOP_TIMEOUT_S)
 
     def close(self) -> None:
-        """Stop the child (a render in flight ends with MapRenderError)."""
+        """Stop the child (a render in flight ends with MapRenderError); no child is started after."""
+        self._closed = True
         self._stop()

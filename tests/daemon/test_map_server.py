@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.gp import ExactGP, Regressor
-from missiond.mission.map_render import MapRenderer
+from missiond.mission.map_render import MapRenderer, MapRenderError
 from missiond.mission.mapquery import (
     MapLimitError,
     MapLimits,
@@ -212,19 +212,23 @@ def test_one_heavy_render_at_a_time_another_grid_is_busy_the_same_waits() -> Non
 
 
 def test_a_render_past_map_timeout_s_is_stopped_and_the_next_one_works() -> None:
-    """A million-cell render with a 0.5 s bound is stopped (its process killed); the next query renders."""
+    """A million-cell render with a 0.5 s bound is stopped (its process killed, another started at once);
+    the next query renders; a closed renderer refuses."""
     renderer = MapRenderer(WORKSPACE)
     posterior = _posterior(2.0, 1)
     try:
         renderer.render(posterior.state, 1, MapRequest(res=10), MapLimits(timeout_s=WAIT_S))  # started
+        first = renderer.pid
         with pytest.raises(MapLimitError, match=r"over zenoh.map_timeout_s = 0.5 s: stopped"):
             renderer.render(posterior.state, 1, MapRequest(res=1000), MapLimits(timeout_s=0.5))
         assert renderer.stopped == 1
-        assert renderer.pid is None
+        assert renderer.pid not in (None, first)
         body = renderer.render(posterior.state, 1, MapRequest(res=12), MapLimits(timeout_s=WAIT_S))
         assert _arrays(body)["mean"].shape == (12, 12)
     finally:
         renderer.close()
+    with pytest.raises(MapRenderError, match="closed"):
+        renderer.render(posterior.state, 1, MapRequest(res=12), MapLimits(timeout_s=WAIT_S))
 
 
 @pytest.mark.network

@@ -43,7 +43,9 @@ def mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
         timeout=600,
         check=False,
     )
-    assert done.returncode == 0, done.stderr[-3000:]
+    # What replay needs is a finished record; how the process exits is the daemon tests' subject.
+    status = json.loads((state / "status.json").read_text()) if (state / "status.json").exists() else {}
+    assert status.get("phase") == "done", f"exit {done.returncode}\n{done.stderr[-3000:]}"
     return state
 
 
@@ -155,6 +157,26 @@ def test_mapper_exact_gives_the_exact_gp_on_the_samples(mission: Path, tmp_path:
     assert np.max(np.abs(maps["mean"].ravel() - mean)) <= 1e-6 * scale
     assert np.max(np.abs(maps["var"].ravel() - var)) <= 1e-6 * h["outputscale"]
     assert json.loads((out / "status.json").read_text())["samples_used"] == len(y)
+
+
+def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
+    mission: Path, tmp_path: Path
+) -> None:
+    """The replay's mission.mcap has every learned sample and one /map and /posterior per update, and a
+    replay of that file gives the same batches and the same model bytes as the state dir's replay."""
+    from missiond.recording import iter_recorded
+
+    first, again = tmp_path / "first", tmp_path / "again"
+    done = replay(str(mission), "--out", str(first))
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((first / "replay.json").read_text())
+    topics = [m.topic for m in iter_recorded(first / "mission.mcap")]
+    assert topics.count("/samples") == report["samples_used"]
+    assert topics.count("/map") == topics.count("/posterior") == report["gp_updates"] > 1
+    done = replay(str(first / "mission.mcap"), "--out", str(again))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads((again / "replay.json").read_text())["batches"] == report["batches"]
+    assert (again / "gp-state.bin").read_bytes() == (first / "gp-state.bin").read_bytes()
 
 
 def test_a_replay_that_learns_repeats_to_the_bit(mission: Path, tmp_path: Path) -> None:

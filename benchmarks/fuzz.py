@@ -236,6 +236,8 @@ Each with its regression test in `tests/fuzz/`:
   `ValueError`; a JSON config that is not an object met `--set` with `AttributeError` / `TypeError`.
   All are now `ConfigError`s naming the key or the file. An empty key (`"" = 1`) or `--set =x` was
   refused without naming what was wrong: now shown quoted (`''`, `--set '=x'`).
+- config, found by the first long run (1 of 20,244 config inputs): `--set .x=1` over a file whose
+  empty key `""` holds a value was refused as `: is a value, not a table`; now it names `'.x'`.
 """
     path.write_text(text)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import threading
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -33,7 +34,7 @@ from missiond.mission.samples import Sample
 from missiond.mission.status import MissionStatus
 from missiond.mission.status_aggregator import MissionTime
 from missiond.planning import Route, Workspace
-from missiond.recording import Header, Job, Message, Recorder, geometry_over, next_segment
+from missiond.recording import Header, Job, JobAbandonedError, Message, Recorder, geometry_over, next_segment
 from missiond.recording import channels as ch
 from missiond.vehicle.link import MavlinkLink, PositionFix
 
@@ -176,13 +177,19 @@ class MissionRecorder:
             "hyperparameters": s.hyperparameters,
             "mission_time_s": self.mission_time.now_s(),
         }
-        t_ns = self._now_ns()
-        self._offer(ch.MAP.name, lambda: self._map_messages(belief, info, t_ns))
+        t_ns, recorder = self._now_ns(), self.recorder
+        if recorder is not None:
+            abandoned = recorder.abandoned
+            recorder.offer(ch.MAP.name, lambda: self._map_messages(belief, info, t_ns, abandoned))
 
-    def _map_messages(self, belief: Belief, info: dict[str, Any], t_ns: int) -> list[Message]:
+    def _map_messages(
+        self, belief: Belief, info: dict[str, Any], t_ns: int, abandoned: threading.Event
+    ) -> list[Message]:
         mean, sd = np.full(len(self._centres), np.nan), np.full(len(self._centres), np.nan)
         water = np.flatnonzero(self._water)
         for start in range(0, len(water), PREDICT_CHUNK):
+            if abandoned.is_set():
+                raise JobAbandonedError
             cells = water[start : start + PREDICT_CHUNK]
             mean[cells], var = belief.predict(self._centres[cells])
             sd[cells] = np.sqrt(np.maximum(var, 0.0))

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from missiond.recording.mcap_writer import FILE_NAME, McapFile, next_segment, segment_paths
     from missiond.recording.options import RecordingOptions, ViewerOptions
     from missiond.recording.reader import Recorded, iter_mission, iter_recorded
-    from missiond.recording.recorder import Job, Message, Recorder
+    from missiond.recording.recorder import Job, JobAbandonedError, Message, Recorder
     from missiond.recording.viewer import LiveView
 
 _WHERE: dict[str, str] = {
@@ -31,6 +31,7 @@ _WHERE: dict[str, str] = {
     "TOPICS": "channels",
     "Header": "channels",
     "Job": "recorder",
+    "JobAbandonedError": "recorder",
     "LiveView": "viewer",
     "MapGeometry": "channels",
     "McapFile": "mcap_writer",
@@ -52,6 +53,7 @@ __all__ = [
     "TOPICS",
     "Header",
     "Job",
+    "JobAbandonedError",
     "LiveView",
     "MapGeometry",
     "McapFile",

@@ -19,6 +19,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from missiond.errors import MissiondError
 from missiond.recording.channels import TOPICS, Header
 from missiond.recording.mcap_writer import McapFile
 from missiond.recording.options import RecordingOptions, ViewerOptions
@@ -43,6 +44,10 @@ LAST_JOB_S = 5.0
 """Wall seconds the job running when the drain gave up may take to finish (a map grid takes well under)."""
 
 
+class JobAbandonedError(MissiondError):
+    """Raised by a job that saw `Recorder.abandoned` between two of its chunks."""
+
+
 class Recorder:
     """Queues jobs from the loop (`offer`), runs them in a thread into the MCAP file and the live view."""
 
@@ -63,6 +68,10 @@ class Recorder:
         self._jobs: deque[tuple[str, Job]] = deque()
         self._wake = threading.Condition()
         self._stopping = False
+        self.abandoned = threading.Event()
+        """Set when the close gives up on the queue: a long job (a map grid) checks it between its chunks
+        and returns, so the process never exits with this thread inside torch (at load 30 that ended a
+        finished mission with `terminate called without an active exception`)."""
         self.file = self._open_file(recording, path, header)
         self.view = self._open_view(viewer, header.channel_metadata)
         self._thread = threading.Thread(target=self._run, name="missiond-recorder", daemon=True)
@@ -138,6 +147,7 @@ class Recorder:
             with self._wake:  # give up on the rest: the thread closes the file after its current job
                 self.dropped += len(self._jobs)
                 self._jobs.clear()
+            self.abandoned.set()
             logger.warning("recorder: the queue did not drain in %.0f s: the rest is dropped", timeout_s)
             self._thread.join(LAST_JOB_S)
         if self._thread.is_alive():
@@ -177,6 +187,9 @@ class Recorder:
     def _write(self, topic: str, job: Job) -> None:
         try:
             messages = job()
+        except JobAbandonedError:
+            self.dropped += 1
+            return
         except Exception as exc:  # bad data is counted, never the recorder's end
             self.errors += 1
             if self.errors <= 3 or self.errors % 100 == 0:

@@ -11,7 +11,16 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 
-from missiond.recording import Header, Job, McapFile, Recorder, RecordingOptions, ViewerOptions, iter_recorded
+from missiond.recording import (
+    Header,
+    Job,
+    JobAbandonedError,
+    McapFile,
+    Recorder,
+    RecordingOptions,
+    ViewerOptions,
+    iter_recorded,
+)
 from missiond.recording import channels as ch
 from tests.recording.support import messages_by_chunk_end
 
@@ -206,6 +215,32 @@ def test_a_queue_that_does_not_drain_in_time_is_dropped_and_the_file_closed(tmp_
     with path.open("rb") as stream:
         assert make_reader(stream).get_summary() is not None
     assert [m.json()["sample_id"] for m in iter_recorded(path)] == list(range(written))
+
+
+def test_a_long_job_watching_abandoned_ends_when_the_close_gives_up(tmp_path: Path) -> None:
+    """A job of many chunks (a map grid) stops at the next chunk once the drain gives up: no thread is left
+    running (a process exiting with it inside torch aborts), and the job is counted dropped."""
+    path = tmp_path / "mission.mcap"
+    recorder = _recorder(path)
+    started = threading.Event()
+
+    def endless() -> list[tuple[str, bytes, int]]:
+        started.set()
+        while True:  # a chunked job: one short step, then a look at the flag
+            if recorder.abandoned.is_set():
+                raise JobAbandonedError
+            time.sleep(0.01)
+
+    recorder.offer(ch.MAP.name, endless)
+    _wait("the job to start", started.is_set)
+    recorder.close(timeout_s=0.2)
+    assert recorder.abandoned.is_set()
+    assert not recorder._thread.is_alive()
+    figures = recorder.figures()
+    assert figures["dropped"] == 1
+    assert figures["errors"] == 0
+    with path.open("rb") as stream:
+        assert make_reader(stream).get_summary() is not None
 
 
 class _FullDisk(McapFile):

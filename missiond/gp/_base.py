@@ -309,6 +309,7 @@ class RegressorBase:
             learning_stop_reason=learned.stop_reason,
             learning_seconds=learned.seconds,
             budget_s=self.options.max_learning_s,
+            learning_evaluations=learned.evaluations,
         )
 
     def _base_header(self) -> dict[str, Any]:

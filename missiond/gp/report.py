@@ -20,7 +20,10 @@ class UpdateReport:
 
     ``steps`` learning steps took ``learning_seconds`` and ended with ``learning_stop_reason``:
     ``"converged"``, ``"max_steps"``, ``"max_seconds"`` (cut by ``budget_s``, the options'
-    ``max_learning_s``), ``"non_finite"`` or ``"off"`` (no learning in this update).
+    ``max_learning_s``), ``"max_evaluations"`` (cut by a replay's ``evaluation_budget``),
+    ``"non_finite"`` or ``"off"`` (no learning in this update), after ``learning_evaluations`` objective
+    evaluations (of the run whose result was kept: a warm-up update makes two runs; a caller that needs
+    every run's figures records them with ``missiond.gp.learning.evaluation_budget``).
     """
 
     n_batch: int
@@ -37,6 +40,7 @@ class UpdateReport:
     learning_stop_reason: str = "off"
     learning_seconds: float = 0.0
     budget_s: float | None = None
+    learning_evaluations: int = 0
 
     @property
     def over_budget(self) -> bool:

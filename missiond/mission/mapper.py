@@ -47,7 +47,7 @@ from missiond.gp import MapperOptions, Regressor, load_state
 from missiond.launcher import setup_for, spawn_process
 from missiond.mission.samples import Batch, SampleLedger
 from missiond.mission.status import MissionStatus
-from missiond.mission.store import MissionStore
+from missiond.mission.store import LearningRun, MissionStore
 from missiond.mission.worker import (
     WorkerReply,
     WorkerSpec,
@@ -385,10 +385,11 @@ class Mapper:
         self._count(reply)
         logger.debug("batch %d learned in %.3f s (%d samples)", reply.batch_id, reply.seconds, reply.n_batch)
         self._checkpoint = (reply.batch_id, reply.state)
+        runs = learning_runs(reply)
         # Shielded: a shutdown that cancels the mapper still gets this checkpoint (run() waits for it).
         self._writing = asyncio.ensure_future(
             asyncio.to_thread(
-                self.store.checkpoint, reply.batch_id, sample_ids, self.ledger.used, reply.state
+                self.store.checkpoint, reply.batch_id, sample_ids, self.ledger.used, reply.state, runs
             )
         )
         await asyncio.shield(self._writing)
@@ -490,6 +491,18 @@ class Mapper:
         """The forced exit: no waiting."""
         if self._process is not None and self._process.is_alive():
             self._process.kill()
+
+
+def learning_runs(reply: WorkerReply) -> list[LearningRun] | None:
+    """The reply's learning runs for the store; None (not recorded) when the header's lists are malformed."""
+    evaluations, reasons = reply.learning_evaluations, reply.learning_stop_reasons
+    try:
+        if len(evaluations) != len(reasons):
+            raise ValueError("lists of different lengths")
+        return [LearningRun(int(e), str(r)) for e, r in zip(evaluations, reasons, strict=True)]
+    except (TypeError, ValueError) as exc:
+        logger.warning("posterior of batch %d: learning runs not recorded: %s", reply.batch_id, exc)
+        return None
 
 
 def inducing_cap(config: MissionConfig) -> int:

@@ -6,6 +6,10 @@ What it holds, and why each is enough to resume:
   the id of the batch that taught it to the model once a checkpoint covers it;
 - `checkpoints`: the model's `state_bytes()` after each update, written in the same transaction that
   marks its samples learned, so a checkpoint and "which samples it knows" can never disagree;
+- `learning`: how each update's hyperparameter learning ended (per learning run: its objective
+  evaluations and stop reason), kept for every update, not pruned with the checkpoints: a replay stops
+  a run the wall-clock cap cut at the same evaluation (a database from before it has no rows: "not
+  recorded");
 - `plans`, `events`: what the mission did; `meta`: the resolved config, the missiond version, the
   mission's state (`running`, `done`, `failed`) and its progress (mission time, distance driven).
 
@@ -43,6 +47,7 @@ CREATE INDEX IF NOT EXISTS samples_unlearned ON samples (batch_id) WHERE batch_i
 CREATE TABLE IF NOT EXISTS checkpoints (
     batch_id INTEGER PRIMARY KEY, written_s REAL, samples_used INTEGER, state BLOB NOT NULL
 );
+CREATE TABLE IF NOT EXISTS learning (batch_id INTEGER PRIMARY KEY, runs TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS plans (
     id INTEGER PRIMARY KEY AUTOINCREMENT, t_s REAL, waypoints TEXT, info TEXT
 );
@@ -63,6 +68,27 @@ class Checkpoint:
     batch_id: int
     samples_used: int
     state: bytes
+
+
+@dataclass(frozen=True)
+class LearningRun:
+    """One learning run of an update: the objective evaluations it made and why it stopped."""
+
+    evaluations: int
+    stop_reason: str
+
+
+def encode_runs(runs: Sequence[LearningRun]) -> str:
+    """The `learning.runs` column: `[[evaluations, stop_reason], ...]`."""
+    return json.dumps([[r.evaluations, r.stop_reason] for r in runs])
+
+
+def decode_runs(text: str) -> tuple[LearningRun, ...]:
+    """The runs of a `learning.runs` value; ValueError when it is not one."""
+    try:
+        return tuple(LearningRun(int(e), str(reason)) for e, reason in json.loads(text))
+    except (TypeError, ValueError) as exc:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"malformed learning record: {text[:80]!r}") from exc
 
 
 @dataclass(frozen=True)
@@ -159,14 +185,26 @@ class MissionStore:
                 self.committed += max(cursor.rowcount, 0)
         return self.committed
 
-    def checkpoint(self, batch_id: int, sample_ids: Sequence[int], samples_used: int, state: bytes) -> None:
-        """Atomically: the new posterior, and its batch's samples marked learned."""
+    def checkpoint(
+        self,
+        batch_id: int,
+        sample_ids: Sequence[int],
+        samples_used: int,
+        state: bytes,
+        learning: Sequence[LearningRun] | None = None,
+    ) -> None:
+        """Atomically: the new posterior, its batch's samples marked learned, its learning runs (if given)."""
         with self._lock, self._transaction():
             self._db.execute(
                 "INSERT OR REPLACE INTO checkpoints (batch_id, written_s, samples_used, state) "
                 "VALUES (?, ?, ?, ?)",
                 (batch_id, time.time(), samples_used, state),
             )
+            if learning is not None:
+                self._db.execute(
+                    "INSERT OR REPLACE INTO learning (batch_id, runs) VALUES (?, ?)",
+                    (batch_id, encode_runs(learning)),
+                )
             self._db.executemany(
                 "UPDATE samples SET batch_id = ? WHERE id = ?", [(batch_id, i) for i in sample_ids]
             )
@@ -175,6 +213,12 @@ class MissionStore:
                 "(SELECT batch_id FROM checkpoints ORDER BY batch_id DESC LIMIT ?)",
                 (KEEP_CHECKPOINTS,),
             )
+
+    def learning(self) -> dict[int, tuple[LearningRun, ...]]:
+        """Each recorded update's learning runs, by batch id (an update missing here was not recorded)."""
+        with self._lock:
+            rows = self._db.execute("SELECT batch_id, runs FROM learning ORDER BY batch_id").fetchall()
+        return {int(r[0]): decode_runs(str(r[1])) for r in rows}
 
     def latest_checkpoint(self) -> Checkpoint | None:
         """The newest checkpoint, or None before the first update."""

@@ -87,6 +87,11 @@ class WorkerReply:
     """The batches this update learned (or failed), in order: more than one when the worker was behind."""
     rejected: dict[str, int] = dataclasses.field(default_factory=dict)
     """`gp/batch` messages this worker refused so far, by reason (not sealed, bad tag, replayed, ...)."""
+    learning_evaluations: list[int] = dataclasses.field(default_factory=list)
+    """The objective evaluations of each learning run of this update, in order (a warm-up update makes
+    two): with `learning_stop_reasons`, what a replay needs to stop where a wall-clock cap stopped it."""
+    learning_stop_reasons: list[str] = dataclasses.field(default_factory=list)
+    """How each of those runs ended (`converged`, `max_steps`, `max_seconds`, ...)."""
     state: bytes = b""
 
 
@@ -386,10 +391,12 @@ def _yield_to_the_daemon() -> None:
 def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.float64]) -> WorkerReply:
     """One update, atomic: on failure the model is unchanged and the reply says why."""
     from missiond.gp._base import learned_values
+    from missiond.gp.learning import evaluation_budget
 
     began = time.monotonic()
     try:
-        report = regressor.update(x, y)
+        with evaluation_budget() as runs:  # no caps: it records each run's evaluations and stop
+            report = regressor.update(x, y)
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         logger.warning("GP update of batch %d (%d samples) failed: %s", batch_id, len(y), exc)
         return WorkerReply(batch_id, ok=False, error=str(exc)[:500], pid=os.getpid())
@@ -401,5 +408,7 @@ def _learn(regressor: Any, batch_id: int, x: NDArray[np.float64], y: NDArray[np.
         m_inducing=int(report.m_inducing),
         hyperparameters=learned_values(regressor),
         pid=os.getpid(),
+        learning_evaluations=[run.evaluations for run in runs],
+        learning_stop_reasons=[run.stop_reason for run in runs],
         state=regressor.state_bytes(),
     )

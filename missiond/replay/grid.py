@@ -122,7 +122,10 @@ def learn(task: Task) -> tuple[Relearned, int]:
     log, settings, points = task
     config = log.config(settings.overrides)
     batches = replay_batches(log, config)
-    return relearn(config, batches, points), len(batches)
+    # The mission's evaluation counts are its own settings' and batches': another model, kernel or
+    # period learns another objective, where they mean nothing.
+    recorded = log.learning if config == log.config() else None
+    return relearn(config, batches, points, recorded), len(batches)
 
 
 def row_path(out_dir: Path, settings: ReplaySettings) -> Path:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sqlite3
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from missiond.config.validate import build
 from missiond.errors import MissiondError
 from missiond.geo.samples_log import read_samples_csv
 from missiond.mission.samples import Batch, Sample
-from missiond.mission.store import DATABASE, Checkpoint
+from missiond.mission.store import DATABASE, Checkpoint, LearningRun, decode_runs
 
 
 class ReplayError(MissiondError):
@@ -59,6 +59,8 @@ class MissionLog:
     epoch_s: float = 0.0
     """Mission clock -> UTC seconds for the survey files (from the mission's own samples.csv)."""
     outcome: str = ""
+    learning: dict[int, tuple[LearningRun, ...]] = field(default_factory=dict)
+    """Each update's learning runs as the mission recorded them, by batch id (none: not recorded)."""
 
     def config(self, overrides: Sequence[str] = ()) -> MissionConfig:
         """The mission's config with `overrides` (`gp.kernel="rbf"`) applied, validated again."""
@@ -127,7 +129,22 @@ def _read(db: sqlite3.Connection, path: Path, state_dir: Path) -> MissionLog:
         plans=plans,
         epoch_s=_epoch_s(state_dir, in_id_order),
         outcome=meta.get("outcome", meta.get("state", "")),
+        learning=_learning(db),
     )
+
+
+def _learning(db: sqlite3.Connection) -> dict[int, tuple[LearningRun, ...]]:
+    """The `learning` table; empty for a database from before it (or a malformed row: not recorded)."""
+    tables = db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'learning'")
+    if tables.fetchone() is None:
+        return {}
+    recorded: dict[int, tuple[LearningRun, ...]] = {}
+    for batch_id, runs in db.execute("SELECT batch_id, runs FROM learning").fetchall():
+        try:
+            recorded[int(batch_id)] = decode_runs(str(runs))
+        except ValueError:
+            continue
+    return recorded
 
 
 def _id(sample: Sample) -> int:

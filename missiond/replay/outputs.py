@@ -155,6 +155,11 @@ def write_replay(
         "inducing_points": relearned.inducing_points,
         "learning_steps": relearned.learning_steps,
         "learning_stop_reasons": relearned.stop_reasons,
+        "learning_replayed": {
+            "capped_at_recorded_evaluations": relearned.capped_updates,
+            "not_recorded": relearned.unrecorded_updates,
+            "mismatches": relearned.learning_mismatches,
+        },
         "cpu_s": relearned.cpu_s,
         "hyperparameters": relearned.hyperparameters,
         "checkpoint": None if match is None else {**asdict(match), "reproduced": match.reproduced},

@@ -5,10 +5,12 @@
 
 The regressor is the GP worker's (`worker_gp_options` -> `build_regressor`: the same options, inducing
 cap, sensor noise and seed), and each batch is one `update`, as the worker makes it, on one torch thread
-as the worker runs. One difference, on purpose: learning is capped by its steps only, never by wall
-seconds (the mission's worker also stops at its share of the update period), so a replay gives the same
-numbers on any machine. It reproduces the mission's posterior exactly when no update of the mission was
-cut by that wall-clock cap (`ReplayReport.checkpoint` says whether it did).
+as the worker runs. Learning is capped by its steps, never by wall seconds (the mission's worker also
+stops at its share of the update period), so a replay gives the same numbers on any machine. Where the
+mission's learning run was cut by that wall-clock cap (`max_seconds`), the mission recorded how many
+objective evaluations it had made (`MissionLog.learning`), and a replay with the mission's own settings
+stops that run at the same evaluation (`missiond.gp.learning.evaluation_budget`): the same point, so
+the mission's posterior is reproduced (`ReplayReport.checkpoint` says whether it was).
 
 With the mission's own `gp.update_period_s` the batches are the mission's own (`MissionLog.batches`);
 with another period the learned samples are cut again into periods of that length from the first sample
@@ -20,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +34,7 @@ from missiond.gp import Regressor
 from missiond.mission.builders import build_regressor
 from missiond.mission.mapper import worker_gp_options
 from missiond.mission.samples import Batch, Sample
+from missiond.mission.store import LearningRun
 from missiond.replay.log import MissionLog
 
 UPDATE_ERRORS = (ValueError, RuntimeError, ArithmeticError)
@@ -67,6 +70,12 @@ class Relearned:
     """How the updates' learning ended (`converged`, `max_steps`, ...), counted."""
     snapshots: tuple[Snapshot, ...] = ()
     """The map after each update, when points were asked for (for the replay's recording)."""
+    capped_updates: int = 0
+    """Updates with a run the mission's wall-clock cap cut, replayed at its recorded evaluation count."""
+    unrecorded_updates: int = 0
+    """Updates whose learning the mission did not record (an older database), learned by steps."""
+    learning_mismatches: int = 0
+    """Updates whose runs did not end as recorded (another count, or another stop reason): 0 expected."""
 
 
 def replay_regressor(config: MissionConfig) -> Regressor:
@@ -92,19 +101,41 @@ def rebatch(samples: Sequence[Sample], period_s: float) -> list[Batch]:
     return [Batch(k + 1, tuple(groups[key])) for k, key in enumerate(sorted(groups))]
 
 
+def capped_at(recorded: Sequence[LearningRun]) -> list[int | None]:
+    """The evaluation cap of each run: its recorded count where the wall-clock cap stopped it, else none."""
+    return [r.evaluations if r.stop_reason == "max_seconds" else None for r in recorded]
+
+
+def _ends_as_recorded(runs: Sequence[Any], recorded: Sequence[LearningRun]) -> bool:
+    """A replayed update's runs against the mission's: same count, same evaluations and ends."""
+    if len(runs) != len(recorded):
+        return False
+    for run, logged in zip(runs, recorded, strict=True):
+        want = "max_evaluations" if logged.stop_reason == "max_seconds" else logged.stop_reason
+        if run.stop_reason != want or run.evaluations != logged.evaluations:
+            return False
+    return True
+
+
 def relearn(
-    config: MissionConfig, batches: Sequence[Batch], snapshot_at: NDArray[np.float64] | None = None
+    config: MissionConfig,
+    batches: Sequence[Batch],
+    snapshot_at: NDArray[np.float64] | None = None,
+    recorded: Mapping[int, Sequence[LearningRun]] | None = None,
 ) -> Relearned:
     """Learn `batches` in order, one `update` each, as the worker does; the final model and its story.
 
     A batch whose update fails leaves the model as it was and is learned with the next one, as the
     mission puts a failed batch's samples back in front of the next batch. With `snapshot_at` ((n, 2)
-    points), the map there after each update is kept too (predicting never changes the model).
+    points), the map there after each update is kept too (predicting never changes the model). With
+    `recorded` (the mission's learning runs by batch id: only for the mission's own settings and
+    batches), a run the mission's wall-clock cap cut stops at the evaluation the mission's did.
     """
     import torch
 
     torch.set_num_threads(1)  # the worker's own setting: the same reductions, the same bits
     from missiond.gp._base import learned_values
+    from missiond.gp.learning import evaluation_budget
 
     regressor = replay_regressor(config)
     cpu0 = time.process_time()
@@ -112,15 +143,22 @@ def relearn(
     reasons: Counter[str] = Counter()
     snapshots: list[Snapshot] = []
     carried: tuple[Sample, ...] = ()
+    capped = unrecorded = mismatches = 0
     for batch in batches:
         todo = Batch(batch.batch_id, (*carried, *batch.samples))
+        logged = None if recorded is None else recorded.get(batch.batch_id)
+        caps = capped_at(logged or ())
         try:
-            report = regressor.update(todo.xy, todo.values)
+            with evaluation_budget(caps) as runs:
+                report = regressor.update(todo.xy, todo.values)
         except UPDATE_ERRORS:
             failed += 1
             carried = todo.samples
             continue
         carried = ()
+        capped += any(cap is not None for cap in caps)
+        unrecorded += recorded is not None and logged is None
+        mismatches += logged is not None and not _ends_as_recorded(runs, logged)
         updates += 1
         used += len(todo.samples)
         steps += report.steps
@@ -139,6 +177,9 @@ def relearn(
         cpu_s=time.process_time() - cpu0,
         stop_reasons=dict(reasons),
         snapshots=tuple(snapshots),
+        capped_updates=capped,
+        unrecorded_updates=unrecorded,
+        learning_mismatches=mismatches,
     )
 
 

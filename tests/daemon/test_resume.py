@@ -89,3 +89,42 @@ def test_only_a_done_mission_closes_its_record(tmp_path: Path) -> None:
         assert reopened.get_meta("outcome") == phase
         assert reopened.resumed().progress["mission_time_s"] == 42.0
         reopened.close()
+
+
+def test_the_store_keeps_each_updates_learning_runs_and_resumes_an_old_database(tmp_path: Path) -> None:
+    """Each checkpoint's learning runs are kept (past the checkpoints pruned) and read back; a database
+    from before the `learning` table resumes, and has no record (not recorded, not an error)."""
+    import sqlite3
+
+    from missiond.mission.store import KEEP_CHECKPOINTS, LearningRun
+
+    store = MissionStore.open(tmp_path / "new", resume=False)
+    store.add_samples([Sample(i, float(i), 1.0, 2.0, 0.5, "a") for i in range(1, 8)])
+    state = _model_state()
+    runs = {
+        1: [LearningRun(7, "max_seconds")],
+        2: [LearningRun(12, "converged"), LearningRun(3, "max_seconds")],
+        3: [],  # learning off in this update: recorded as no run
+    }
+    for batch_id in range(1, KEEP_CHECKPOINTS + 2):
+        store.checkpoint(batch_id, [batch_id], batch_id, state, runs.get(batch_id))
+    store.close()
+    reopened = MissionStore.open(tmp_path / "new", resume=True)
+    assert reopened.count("checkpoints") == KEEP_CHECKPOINTS
+    assert reopened.learning() == {k: tuple(v) for k, v in runs.items()}  # batch 4 gave none: not recorded
+    reopened.close()
+
+    old = MissionStore.open(tmp_path / "old", resume=False)
+    open_record(old, _config(), _ledger(), MissionStatus("usv1"), resume=False)
+    old.add_samples([Sample(i, float(i), 1.0, 2.0, 0.5, "a") for i in range(1, 5)])
+    old.checkpoint(1, [1, 2], 2, state)
+    old.close()
+    with sqlite3.connect(tmp_path / "old" / "mission.sqlite") as db:
+        db.execute("DROP TABLE learning")  # the schema before it
+    resumed = MissionStore.open(tmp_path / "old", resume=True)
+    point = open_record(resumed, _config(), _ledger(), MissionStatus("usv1"), resume=True)
+    assert point.checkpoint == (1, state)
+    assert resumed.learning() == {}
+    resumed.checkpoint(2, [3, 4], 4, state, [LearningRun(5, "max_steps")])
+    assert resumed.learning() == {2: (LearningRun(5, "max_steps"),)}
+    resumed.close()

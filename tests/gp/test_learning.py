@@ -172,3 +172,96 @@ def test_lengthscale_prior_holds_a_short_straight_track_near_the_expected_scale(
     free, held = learned(None), learned(0.1)
     assert np.abs(held).max() < 0.35  # within 30 m x e^0.35 (42 m) and 30 m / e^0.35 (21 m)
     assert np.abs(free).max() > 2 * np.abs(held).max()  # without it, maximum likelihood goes elsewhere
+
+
+class _SteppingClock:
+    """`time` for the learning module: each reading is `step_s` later, so a seconds cap is hit at a known
+    evaluation whatever the machine's load (the real clock would cut the run anywhere)."""
+
+    def __init__(self, step_s: float) -> None:
+        self.now_s, self.step_s = 0.0, step_s
+
+    def perf_counter(self) -> float:
+        self.now_s += self.step_s
+        return self.now_s
+
+
+def _stepping_clock(monkeypatch: pytest.MonkeyPatch, step_s: float) -> None:
+    from missiond.gp import learning
+
+    monkeypatch.setattr(learning, "time", _SteppingClock(step_s))
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_an_evaluation_cap_repeats_a_time_stop_to_the_bit(
+    optimizer: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run cut by its seconds cap after k evaluations, run again from the same start under an
+    evaluation cap of k (no seconds cap), ends at bit-identical parameters, and says how it stopped."""
+    import torch
+
+    from missiond.gp.learning import evaluation_budget, maximise
+    from missiond.gp.options import StreamingSGPOptions as Options
+
+    target = torch.tensor([3.0, -2.0, 0.5], dtype=torch.float64)
+
+    def run(max_learning_s: float | None, caps: list[int | None]) -> tuple[torch.Tensor, int, str]:
+        theta = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+
+        def objective() -> torch.Tensor:
+            return -(((theta - target) ** 2) * torch.tensor([1.0, 10.0, 100.0])).sum()
+
+        options = Options(
+            optimizer=optimizer,  # type: ignore[arg-type]
+            steps_per_update=500,
+            max_learning_s=max_learning_s,
+            learning_rate=0.05,
+        )
+        with evaluation_budget(caps) as runs:
+            result = maximise(objective, [theta], options)
+        assert runs == [result]
+        return theta.detach().clone(), result.evaluations, result.stop_reason
+
+    _stepping_clock(monkeypatch, 0.01)  # one tick per reading: the 0.1 s cap falls a few evaluations in
+    timed, k, reason = run(0.1, [])
+    assert reason == "max_seconds"
+    assert 1 < k < 20
+    monkeypatch.undo()
+    capped, k_again, reason_again = run(None, [k])
+    assert (reason_again, k_again) == ("max_evaluations", k)
+    assert torch.equal(timed, capped)
+    uncapped, k_free, _ = run(None, [None])
+    assert k_free > k  # the cap did stop it: left alone it learns further
+    assert not torch.equal(uncapped, timed)
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_a_warm_up_update_cut_by_time_is_replayed_at_its_evaluations(
+    optimizer: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """StreamingSGP's warm-up makes two learning runs per update; each is recorded, and the updates
+    replayed with the recorded counts where time cut them give the same map to the bit."""
+    from missiond.gp.learning import LearningResult, evaluation_budget
+
+    x, y, grid, _ = _synthetic()
+    common = {"optimizer": optimizer, "steps_per_update": 50}
+    mission = StreamingSGP(StreamingSGPOptions(**common, max_learning_s=0.2), seed=0)  # type: ignore[arg-type]
+    replay = StreamingSGP(StreamingSGPOptions(**common), seed=0)  # type: ignore[arg-type]
+    recorded: list[list[LearningResult]] = []
+    _stepping_clock(monkeypatch, 0.01)
+    for i in range(0, 300, 100):
+        with evaluation_budget() as runs:
+            mission.update(x[i : i + 100], y[i : i + 100])
+        recorded.append(runs)
+    monkeypatch.undo()
+    assert [len(runs) for runs in recorded] == [1, 2, 2]  # fresh start only, then last and fresh
+    assert any(r.stop_reason == "max_seconds" for runs in recorded for r in runs)
+    for i, runs in zip(range(0, 300, 100), recorded, strict=True):
+        caps = [r.evaluations if r.stop_reason == "max_seconds" else None for r in runs]  # the replay's rule
+        with evaluation_budget(caps) as replayed:
+            replay.update(x[i : i + 100], y[i : i + 100])
+        assert [r.evaluations for r in replayed] == [r.evaluations for r in runs]
+    mean, var = mission.predict(grid)
+    mean_again, var_again = replay.predict(grid)
+    assert np.array_equal(mean, mean_again)
+    assert np.array_equal(var, var_again)

@@ -14,8 +14,8 @@ parameter, which the bus answers with `reply_err`.
 Replies are bounded (`zenoh.map_*`, `MapLimits`): a reply over `map_max_bytes` is refused, before
 predicting when its least size is already over; grids of more than `map_heavy_cells` cells are predicted
 and encoded in a child process (`map_render.MapRenderer`), off the daemon's GIL, one at a time (a query
-for another heavy grid meanwhile is refused as busy, one for the same grid waits for it), and stopped past
-`map_timeout_s`. Each refusal is a `MapLimitError` naming the option.
+for another heavy grid meanwhile is refused as busy, up to two for the same grid wait for it), and
+stopped past `map_timeout_s`. Each refusal is a `MapLimitError` naming the option.
 """
 
 from __future__ import annotations
@@ -45,6 +45,8 @@ LAYERS: tuple[Layer, ...] = ("mean", "var", "entropy")
 MAX_SELECTOR = 512
 RENDER_WAIT_S = 5.0
 RES_RANGE = (2, 1000)
+MAX_JOINERS = 2
+"""Queries that wait for the same heavy grid at most: the bus's other threads stay free for small ones."""
 JOIN_MARGIN_S = 5.0
 """Seconds past `map_timeout_s` a query waits for the same grid's render (the renderer stops it by then)."""
 
@@ -238,6 +240,7 @@ class _HeavyRender:
     done: threading.Event = field(default_factory=threading.Event)
     body: bytes | None = None
     error: MapQueryError | None = None
+    joiners: int = 0
 
 
 class MapServer:
@@ -300,8 +303,13 @@ class MapServer:
             raise
         return body
 
+    def waiting_for_heavy(self) -> int:
+        """Queries waiting for the heavy render in flight (0 when none renders)."""
+        with self._lock:
+            return 0 if self._heavy is None else self._heavy.joiners
+
     def _render_heavy(self, posterior: Posterior, request: MapRequest) -> bytes:
-        """One heavy render at a time: the same grid joins it, another is refused as busy."""
+        """One heavy render at a time: the same grid joins it (MAX_JOINERS at most), others are busy."""
         with self._lock:
             kept = self._heavy_kept
             if kept is not None and kept[1] != posterior.version:
@@ -311,7 +319,9 @@ class MapServer:
             job, mine = self._heavy, self._heavy is None
             if job is None:
                 job = self._heavy = _HeavyRender(request, posterior.version)
-            elif job.request != request:
+            elif job.request == request and job.joiners < MAX_JOINERS:
+                job.joiners += 1
+            else:
                 raise MapLimitError(
                     f"busy: a {describe(job.request)} map is rendering (one grid over"
                     f" zenoh.map_heavy_cells = {self.limits.heavy_cells:,} cells at a time): ask again"

@@ -70,7 +70,8 @@ class Reporter:
     def serve(self, commands: Callable[[Request], Awaitable[bytes]] | None) -> None:
         """Declare the queryables (and `cmd` when commands are allowed) and the liveliness token."""
         self.bus.serve(self.keys.status, lambda _: self.snapshot)
-        self.bus.serve_in_thread(self.keys.map, self._answer_map)  # a large grid takes seconds
+        # A large grid takes seconds: one thread renders it, two may wait for it, one serves the rest.
+        self.bus.serve_in_thread(self.keys.map, self._answer_map, threads=4)
         self.bus.serve(self.keys.map_state, lambda _: self._belief_state())
         self.bus.serve(self.keys.path, lambda _: self._path_reply())
         if commands is not None:

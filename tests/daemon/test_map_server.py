@@ -184,7 +184,7 @@ def test_a_heavy_grid_is_rendered_in_the_child_as_it_would_be_here() -> None:
 
 
 def test_one_heavy_render_at_a_time_another_grid_is_busy_the_same_waits() -> None:
-    """While a heavy grid renders, another is refused as busy; the same one waits and shares it."""
+    """While a heavy grid renders, another is refused as busy; the same one waits (two at most), shared."""
     renderer = _GatedRenderer()
     server = MapServer(WORKSPACE, limits=MapLimits(heavy_cells=100, timeout_s=WAIT_S), renderer=renderer)
     posterior = _posterior(2.0, 1)
@@ -196,13 +196,22 @@ def test_one_heavy_render_at_a_time_another_grid_is_busy_the_same_waits() -> Non
         assert renderer.entered.wait(WAIT_S)
         with pytest.raises(MapLimitError, match=r"busy: a res=30 layer=mean format=npz map is rendering"):
             server.answer(posterior, MapRequest(res=31))
-        same = threading.Thread(target=lambda: replies.append(server.answer(posterior, request)))
-        same.start()
+        same = [
+            threading.Thread(target=lambda: replies.append(server.answer(posterior, request)))
+            for _ in range(2)
+        ]
+        for thread in same:
+            thread.start()
+        deadline = time.monotonic() + WAIT_S
+        while server.waiting_for_heavy() < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with pytest.raises(MapLimitError, match="busy"):  # a third would hold another thread of the bus
+            server.answer(posterior, request)
         renderer.gate.set()
-        first.join(WAIT_S)
-        same.join(WAIT_S)
-        assert len(replies) == 2
-        assert replies[0] is replies[1]
+        for thread in [first, *same]:
+            thread.join(WAIT_S)
+        assert len(replies) == 3
+        assert replies[0] is replies[1] is replies[2]
         assert renderer.renders == 1
         assert 1.0 < _mean(replies[0]) < 3.5
         assert len(server.answer(posterior, MapRequest(res=31))) > 0  # free again: the other grid renders

@@ -44,7 +44,9 @@ class _Bus:
     def serve_async(self, key: str, answer: Callable[[Request], Awaitable[bytes]]) -> None:
         self.served[key] = answer
 
-    def serve_in_thread(self, key: str, answer: Callable[[Request], bytes | None]) -> None:
+    def serve_in_thread(
+        self, key: str, answer: Callable[[Request], bytes | None], *, threads: int = 2, pending: int = 8
+    ) -> None:
         self.served[key] = answer
 
     def declare_alive(self, key: str) -> None:

@@ -133,6 +133,10 @@ async def test_each_period_forms_one_batch_the_worker_learns_and_the_store_check
         assert (rig.status.gp_batches, rig.status.gp_updates, rig.status.samples_used) == (2, 2, 50)
         assert [b.batch_id for b in rig.beliefs] == [1, 2]
         assert rig.store.unlearned_samples() == []
+        learning = rig.store.learning()  # each update's learning runs, stored with its checkpoint
+        assert sorted(learning) == [1, 2]
+        assert [len(runs) for runs in learning.values()] == [1, 2]  # warm-up: then from last and fresh
+        assert all(run.evaluations > 0 for runs in learning.values() for run in runs)
         assert rig.ledger.balanced()
         assert rig.ledger.pending == 0
         mean, var = second.predict(np.array([[50.0, 50.0], [20.0, 70.0]]))

@@ -95,6 +95,10 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
             assert (both.batch_id, both.ok, both.merged_ids, both.learned_ids) == (2, True, [1, 2], [1, 2])
             assert both.n_batch == 60
             assert both.state
+            # one update, so one learning run (a first warm-up fit), its evaluations and end recorded
+            assert len(both.learning_evaluations) == len(both.learning_stop_reasons) == 1
+            assert both.learning_evaluations[0] > 0
+            assert both.learning_stop_reasons[0] in ("converged", "max_steps", "max_seconds")
 
             put(_batch(1, 30))  # a resend
             again = await next_batch_reply()
@@ -120,6 +124,7 @@ async def test_worker_learns_in_id_order_settles_resends_and_reports_failures() 
                 [3],
             )
             assert fourth.n_batch == 20  # none of the refused ones was learned
+            assert len(fourth.learning_evaluations) == 2  # a warm-up refit: from the last and from fresh
             assert fourth.rejected == {
                 "not sealed": 2,
                 "bad tag": 2,

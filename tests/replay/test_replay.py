@@ -22,11 +22,11 @@ pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1200)]
 MISSION = {
     "mission.duration_s": 60.0,
     "clock.mode": "scaled:4",
-    # The mission's worker stops learning at its share of the update period in wall seconds (replay only
-    # at its steps), and on a loaded machine that cap cuts an update anywhere: with learning off every
-    # update is the same computation wherever and however slowly it runs, so the checkpoint is exact.
-    # The batches, the inducing points, the options the worker builds from are what is checked here.
-    "gp.learn_hyperparameters": False,
+    # The mission learns its hyperparameters under a wall-clock cap so small that it cuts learning runs
+    # (`max_seconds`) wherever the machine's load puts the cut; the mission records each run's
+    # evaluations, and the replay stops those runs at the same evaluation: the checkpoint is exact.
+    "gp.learn_hyperparameters": True,
+    "gp.max_learning_s": 0.1,  # 0.05 s a warm-up fit: 50 L-BFGS steps take longer even on a fast core
 }
 
 
@@ -113,6 +113,10 @@ def test_own_settings_give_the_missions_last_checkpoint(mission: Path, tmp_path:
     report = json.loads((out / "replay.json").read_text())
     assert report["own_settings"]
     assert report["checkpoint"]["reproduced"]
+    replayed = report["learning_replayed"]
+    assert replayed["capped_at_recorded_evaluations"] > 0  # the wall cap did cut the mission's learning
+    assert report["learning_steps"] > 0  # and before its cut, learning moved the hyperparameters
+    assert (replayed["not_recorded"], replayed["mismatches"]) == (0, 0)
     status = json.loads((out / "status.json").read_text())
     mission_status = json.loads((mission / "status.json").read_text())
     assert status["samples_used"] == mission_status["samples_used"] == len(_learned(mission)[1])
@@ -163,11 +167,14 @@ def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
     mission: Path, tmp_path: Path
 ) -> None:
     """The replay's mission.mcap has every learned sample and one /map and /posterior per update, and a
-    replay of that file gives the same batches and the same model bytes as the state dir's replay."""
+    replay of that file gives the same batches and the same model bytes as the state dir's replay.
+
+    With other settings than the mission's: a recording does not carry the learning record (the
+    evaluations where the wall cap cut a run), so both replays learn by their steps alone."""
     from missiond.recording import iter_recorded
 
     first, again = tmp_path / "first", tmp_path / "again"
-    done = replay(str(mission), "--out", str(first))
+    done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(first))
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads((first / "replay.json").read_text())
     topics = [m.topic for m in iter_recorded(first / "mission.mcap")]
@@ -180,17 +187,36 @@ def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
 
 
 def test_a_replay_that_learns_repeats_to_the_bit(mission: Path, tmp_path: Path) -> None:
-    """With hyperparameter learning on (capped by its steps only), two replays give the same model bytes
-    and RMSE: a replay's figures do not depend on the machine's load."""
+    """With other settings (learning capped by its steps only: the mission's counts are not applied),
+    two replays give the same model bytes and RMSE: a replay's figures do not depend on the load."""
     outs = [tmp_path / name for name in ("first", "second")]
     for out in outs:
-        done = replay(str(mission), "--set", "gp.learn_hyperparameters=true", "--out", str(out))
+        done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(out))
         assert done.returncode == 0, done.stderr[-3000:]
     first, second = ((out / "gp-state.bin").read_bytes() for out in outs)
     assert first == second
     reports = [json.loads((out / "replay.json").read_text()) for out in outs]
     assert reports[0]["learning_steps"] == reports[1]["learning_steps"] > 0
+    assert reports[0]["learning_replayed"]["capped_at_recorded_evaluations"] == 0
     assert reports[0]["rmse"] == reports[1]["rmse"]
+
+
+def test_a_database_from_before_the_learning_record_replays_by_steps(mission: Path, tmp_path: Path) -> None:
+    """A mission database without the `learning` table (an older missiond) replays: every update is
+    counted as not recorded and learned by its steps, nothing fails."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(mission, old)
+    with sqlite3.connect(old / "mission.sqlite") as db:
+        db.execute("DROP TABLE learning")
+    db.close()
+    out = tmp_path / "out"
+    done = replay(str(old), "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((out / "replay.json").read_text())
+    assert report["learning_replayed"]["not_recorded"] == report["gp_updates"] > 0
+    assert report["learning_replayed"]["capped_at_recorded_evaluations"] == 0
 
 
 def test_grid_writes_a_row_per_combination_and_resumes(mission: Path, tmp_path: Path) -> None:

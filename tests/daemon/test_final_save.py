@@ -1,8 +1,9 @@
 """The final save under signals, and the status as one snapshot, on real `missiond run` processes.
 
 The daemon logs `final save: <phase>` as each phase of the save begins; these tests deliver a SIGTERM
-when they read phase k, then check what is left: exit 0, every file whole and readable, the phase
-`stopped` or `done`, and `received == used + rejected + pending` in every status seen and saved.
+when they read phase k (one daemon is signalled in every phase in turn), then check what is left:
+exit 0, every file whole and readable, the phase `stopped` or `done`, and
+`received == used + rejected + pending` in every status seen and saved.
 """
 
 from __future__ import annotations
@@ -69,19 +70,22 @@ async def _signal_at(run: Daemon, phase: str) -> None:
         run.signal(signal.SIGTERM)
 
 
-@pytest.mark.parametrize("phase", [*SAVE_PHASES, "record"])
-async def test_a_sigterm_at_each_phase_of_the_final_save_changes_nothing(tmp_path: Path, phase: str) -> None:
-    """Stopped by SIGTERM, then signalled again as the save reaches `phase`: exit 0, files whole,
-    `stopped`, every status balanced."""
+async def test_a_sigterm_at_every_phase_of_the_final_save_changes_nothing(tmp_path: Path) -> None:
+    """Stopped by SIGTERM, then signalled again as the save reaches each of its phases in turn (one
+    daemon, a signal inside every phase): exit 0, files whole, `stopped`, every status balanced."""
     state = tmp_path / "state"
+    phases = [*SAVE_PHASES, "record"]
     async with daemon(state, env=PAUSED, mission__duration_s=3000.0) as (run, _):
         await run.wait_status(lambda s: s["gp_updates"] >= 1, timeout_s=STARTED_S)
         run.signal(signal.SIGTERM)
-        await _signal_at(run, phase)
+        for phase in phases:
+            await _signal_at(run, phase)
         code = await run.wait(timeout_s=180.0)
     log = run.log_tail(20000)
     assert code == 0, log
-    assert "signal during the final save" in log, log
+    for phase in phases:
+        assert f"final save: {phase}\n" in log, (phase, log)
+    assert log.count("signal during the final save") >= len(phases), log
     saved = _files_whole(state)
     assert saved["phase"] == "stopped"
     assert saved["follower"] == "stopped"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,7 @@ def test_outputs_netcdf_is_cf_with_coordinates_and_attributes(outputs: tuple[Pat
         assert float(cell["lat"]) == pytest.approx(float(lat), abs=5e-5)  # within half a 5 m cell
         assert float(cell["lon"]) == pytest.approx(float(lon), abs=5e-5)
         variance = float(cell["variance"])
-        assert float(cell["entropy"]) == pytest.approx(0.5 * np.log(2 * np.pi * np.e * variance))
+        assert float(cell["entropy"]) == pytest.approx(0.5 * np.log(2 * np.pi * math.e * variance))
         assert ds.sizes["sample"] == 40
         assert ds.sizes["track"] == 40
         first_lat, _ = frame.to_geodetic(10.0, 20.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -21,7 +23,7 @@ def test_x_star_finds_the_variance_peak(synthetic_ws: Workspace, method: str) ->
         AcquisitionOptions(method=method),  # type: ignore[arg-type]
     )
     assert np.linalg.norm(result.x_star - belief.centre) < 0.5
-    assert result.entropy_nats == pytest.approx(0.5 * np.log(2 * np.pi * np.e * 1.01), abs=1e-2)
+    assert result.entropy_nats == pytest.approx(0.5 * np.log(2 * np.pi * math.e * 1.01), abs=1e-2)
 
 
 def test_x_star_is_free_when_the_peak_is_under_an_obstacle(synthetic_ws: Workspace) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -159,7 +160,15 @@ async def test_arming_refused_in_rtl(serve_sitl: ServeSitl) -> None:
         assert await run.gcs.set_mode(RoverMode.RTL) == ACCEPTED
         assert await run.gcs.arm() == FAILED
         assert await run.gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == ACCEPTED
-        text = await run.gcs.wait_for("STATUSTEXT", lambda m: "armable" in m.text)
+
+        def armable(m: Any) -> bool:
+            return bool(m.get_type() == "STATUSTEXT" and "armable" in m.text)
+
+        # The warning may have come while the acks were awaited (which consumes what precedes them):
+        # it is looked for in everything received, then waited for.
+        text = next((m for m in run.gcs.history if armable(m)), None) or await run.gcs.wait_for(
+            "STATUSTEXT", armable
+        )
         assert text.severity == mav.MAV_SEVERITY_WARNING
 
 

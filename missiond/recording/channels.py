@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import foxglove
 import numpy as np
 from foxglove.messages import (
     Color,
@@ -293,3 +294,19 @@ def _finite(value: Any) -> Any:
     if isinstance(value, np.generic):
         return _finite(value.item())
     return value
+
+
+def open_channels(
+    context: foxglove.Context, metadata: dict[str, dict[str, str]]
+) -> dict[str, foxglove.Channel]:
+    """Every topic as a channel of `context` (a file's or the live view's), with its schema and metadata."""
+    return {
+        name: foxglove.Channel(
+            name,
+            schema=foxglove.Schema(name=t.schema_name, encoding=t.schema_encoding, data=t.schema),
+            message_encoding=t.encoding,
+            context=context,
+            metadata=metadata.get(name),
+        )
+        for name, t in TOPICS.items()
+    }

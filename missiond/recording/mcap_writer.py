@@ -18,7 +18,7 @@ from pathlib import Path
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from missiond.recording.channels import TOPICS, Header
+from missiond.recording.channels import TOPICS, Header, open_channels
 from missiond.recording.options import RecordingOptions
 
 logger = logging.getLogger(__name__)
@@ -72,16 +72,7 @@ class McapFile:
         self._writer = foxglove.open_mcap(
             path, allow_overwrite=True, context=self._context, writer_options=writer_options
         )
-        self._channels = {
-            name: foxglove.Channel(
-                name,
-                schema=foxglove.Schema(name=t.schema_name, encoding=t.schema_encoding, data=t.schema),
-                message_encoding=t.encoding,
-                context=self._context,
-                metadata=header.channel_metadata.get(name),
-            )
-            for name, t in TOPICS.items()
-        }
+        self._channels = open_channels(self._context, header.channel_metadata)
         for name, values in header.records.items():
             self._writer.write_metadata(name, values)
         created_ns = header.created_ns

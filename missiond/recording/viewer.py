@@ -17,7 +17,7 @@ from collections.abc import Callable
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from missiond.recording.channels import LATCHED, TOPICS
+from missiond.recording.channels import LATCHED, open_channels
 from missiond.recording.options import ViewerOptions
 
 logger = logging.getLogger(__name__)
@@ -54,16 +54,7 @@ class LiveView:
         self._context = foxglove.Context()
         self._subscriptions = _Subscriptions(wake)
         self._latest: dict[str, tuple[bytes, int]] = {}
-        self._channels = {
-            name: foxglove.Channel(
-                name,
-                schema=foxglove.Schema(name=t.schema_name, encoding=t.schema_encoding, data=t.schema),
-                message_encoding=t.encoding,
-                context=self._context,
-                metadata=channel_metadata.get(name),
-            )
-            for name, t in TOPICS.items()
-        }
+        self._channels = open_channels(self._context, channel_metadata)
         self._server = foxglove.start_server(
             name=SERVER_NAME,
             host=options.host,

@@ -16,10 +16,16 @@ awaited (the daemon renders them in its map renderer's process, bounded by `zeno
 query answered (a grid, or a reply_err naming its `zenoh.map_*` bound), loop lag p99 < 50 ms and no
 missed replan deadline.
 
+With `--cpu-hogs N` the Swan mission runs beside N CPU-bound processes (a busy loop each, started before
+the daemon, killed after it): issue 21's loaded machine. Its goals are then the ones a loaded machine
+must still meet: the mission ends `done`, exit 0, with every accepted sample learned within the drain;
+the table's `merged` column shows how many updates learned a backlog at once. The quiet-machine goals
+(each 10 s batch learned on its own, no missed deadline, lag) are printed as INFO for that run.
+
 With `--viewer` the daemon also serves its live Foxglove view and this process subscribes to every
 channel for the whole mission (messages and bytes received, the recorder's drops): the same goals hold.
 
-    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan|bigmap] [--viewer]
+    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan|bigmap] [--viewer] [--cpu-hogs 2]
 """
 
 from __future__ import annotations
@@ -73,6 +79,10 @@ class Run:
     """Live-view messages and bytes received, by topic."""
     big_maps: list[tuple[str, bool, float, int, str]] = field(default_factory=list)
     """(format, ok, seconds, bytes, reply_err text) of each res-1000 `map` query (the bigmap case)."""
+    cpu_hogs: int = 0
+    """CPU-bound processes run beside the daemon (a loaded machine)."""
+    load_avg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The 1, 5 and 15 minute load averages at the mission's end."""
 
 
 async def _wait_status(
@@ -223,6 +233,10 @@ async def _mission(run: Run, *, probe: bool) -> None:
     args = [sys.executable, "-m", "missiond", "run", run.config]
     for key, value in settings.items():
         args += ["--set", f"{key}={json.dumps(value)}"]
+    hogs = [
+        await asyncio.create_subprocess_exec(sys.executable, "-c", "while True: pass")
+        for _ in range(run.cpu_hogs)
+    ]
     began = time.monotonic()
     process = await asyncio.create_subprocess_exec(*args, cwd=ROOT, stdout=asyncio.subprocess.DEVNULL)
     statuses: list[dict[str, Any]] = []
@@ -256,9 +270,11 @@ async def _mission(run: Run, *, probe: bool) -> None:
             if run.viewer:
                 await asyncio.wait_for(live, 30.0)
     finally:
-        if process.returncode is None:
-            process.kill()
-            await process.wait()
+        run.load_avg = os.getloadavg()
+        for child in (process, *hogs):
+            if child.returncode is None:
+                child.kill()
+                await child.wait()
     run.wall_s = time.monotonic() - began
     run.status = json.loads((state / "status.json").read_text())
 
@@ -274,7 +290,7 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
         f"{'merged':>10}"
     )
     print("-" * 139)
-    goals: list[tuple[bool, str]] = []
+    goals: list[tuple[bool | None, str]] = []
     for run in runs:
         s = run.status
         lag50, lag99 = s.get("loop_lag_p50_ms") or float("nan"), s.get("loop_lag_p99_ms") or float("nan")
@@ -288,8 +304,9 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             f"{s.get('worker_merged_updates', 0):>5}/{s.get('worker_batches_merged', 0):<4}"
         )
         goals.append((run.exit_code == 0 and s["phase"] == "done", f"{run.name}: mission done, exit 0"))
-        goals.append((lag99 < 50.0, f"{run.name}: loop lag p99 < 50 ms: {lag99:.1f}"))
-        goals.append((map99 < 50.0, f"{run.name}: map query p99 (res 100) < 50 ms: {map99:.1f}"))
+        quiet = _quiet_goal(run)
+        goals.append(quiet(lag99 < 50.0, f"{run.name}: loop lag p99 < 50 ms: {lag99:.1f}"))
+        goals.append(quiet(map99 < 50.0, f"{run.name}: map query p99 (res 100) < 50 ms: {map99:.1f}"))
         goals.append(
             (s["samples_used"] == s["samples_accepted"], f"{run.name}: every accepted sample learned")
         )
@@ -315,18 +332,41 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             expected = int(s["mission_time_s"] // 10)
             own = s["gp_updates"] == s["gp_batches"] and s["gp_updates_failed"] == 0
             goals.append(
-                (
+                _quiet_goal(run)(
                     own and s["gp_batches"] >= expected - 1,
                     f"swan: every 10 s batch learned: {s['gp_updates']} of {s['gp_batches']} batches "
                     f"({s.get('worker_batches_merged', 0)} in {s.get('worker_merged_updates', 0)} merged "
                     f"updates), {expected} periods",
                 ),
             )
-            goals.append((s["missed_replan_deadlines"] == 0, "swan: no missed deadline at scaled:50"))
+            goals.append(
+                _quiet_goal(run)(s["missed_replan_deadlines"] == 0, "swan: no missed deadline at scaled:50")
+            )
+        if run.cpu_hogs:
+            one, five, fifteen = run.load_avg
+            print(f"\n{run.name}: {run.cpu_hogs} CPU-bound jobs beside it; load average", end=" ")
+            print(f"{one:.1f} {five:.1f} {fifteen:.1f} at its end")
     print("\nGoals:")
     for ok, text in goals:
-        print(f"  {'PASS' if ok else 'FAIL'}  {text}")
-    return goals
+        print(f"  {_verdict(ok)}  {text}")
+    return [(ok is not None and ok, text) for ok, text in goals if ok is not None]
+
+
+def _quiet_goal(run: Run) -> Callable[[bool, str], tuple[bool | None, str]]:
+    """A goal of a quiet machine: judged, or only printed (None) when the run had CPU-bound jobs beside it."""
+
+    def goal(ok: bool, text: str) -> tuple[bool | None, str]:
+        return (
+            (None, f"{text} ({'met' if ok else 'not met'} beside {run.cpu_hogs} CPU-bound jobs)")
+            if run.cpu_hogs
+            else (ok, text)
+        )
+
+    return goal
+
+
+def _verdict(ok: bool | None) -> str:
+    return "INFO" if ok is None else "PASS" if ok else "FAIL"
 
 
 def _report_live(run: Run) -> list[tuple[bool, str]]:
@@ -359,6 +399,9 @@ async def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=["default", "swan", "bigmap"], default=None)
     parser.add_argument("--viewer", action="store_true", help="the live view on, a client on every channel")
+    parser.add_argument(
+        "--cpu-hogs", type=int, default=0, metavar="N", help="run the Swan mission beside N CPU-bound jobs"
+    )
     args = parser.parse_args()
     runs = []
     if args.only in (None, "default"):
@@ -366,7 +409,9 @@ async def main() -> int:
         await _mission(default, probe=True)
         runs.append(default)
     if args.only in (None, "swan"):
-        swan = Run("swan", "configs/swan.toml", "scaled:50", 2000.0, viewer=args.viewer)
+        swan = Run(
+            "swan", "configs/swan.toml", "scaled:50", 2000.0, viewer=args.viewer, cpu_hogs=args.cpu_hogs
+        )
         await _mission(swan, probe=False)
         runs.append(swan)
     goals = _report(runs) if runs else []

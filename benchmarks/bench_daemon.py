@@ -342,6 +342,8 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             goals.append(
                 _quiet_goal(run)(s["missed_replan_deadlines"] == 0, "swan: no missed deadline at scaled:50")
             )
+        if "rmse" in s:
+            print(f"\n{run.name}: final map RMSE {s['rmse']:.3f} against the field (status.json `rmse`)")
         if run.cpu_hogs:
             one, five, fifteen = run.load_avg
             print(f"\n{run.name}: {run.cpu_hogs} CPU-bound jobs beside it; load average", end=" ")

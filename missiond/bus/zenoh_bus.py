@@ -296,6 +296,35 @@ class ZenohBus:
         """A liveliness token on `key`, withdrawn when the bus closes (or the process dies)."""
         self._entities.append(self.session.liveliness().declare_token(key))
 
+    async def liveliness(self, key: str, queue_size: int = 1024) -> AsyncGenerator[tuple[str, bool], None]:
+        """`async for token, alive in bus.liveliness("missiond/*/alive")`: the tokens there now, then changes.
+
+        `alive` is False when a token goes away (its session closed, or its process or link died). A full
+        queue drops the change and counts it in `dropped` (tokens change rarely: only a flood fills it).
+        """
+        loop = asyncio.get_running_loop()
+        queue: asyncio.Queue[tuple[str, bool]] = asyncio.Queue(queue_size)
+
+        def enqueue(change: tuple[str, bool]) -> None:
+            try:
+                queue.put_nowait(change)
+            except asyncio.QueueFull:
+                self.dropped[key] += 1
+
+        def on_change(sample: zenoh.Sample) -> None:  # runs on a zenoh thread
+            change = (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            loop.call_soon_threadsafe(enqueue, change)
+
+        subscriber: Any = self.session.liveliness().declare_subscriber(key, on_change, history=True)
+        self._entities.append(subscriber)
+        try:
+            while True:
+                yield await queue.get()
+        finally:
+            if subscriber in self._entities:
+                self._entities.remove(subscriber)
+                subscriber.undeclare()
+
     async def get(self, selector: str, timeout_s: float = 2.0, payload: bytes | None = None) -> list[Message]:
         """Query `selector`; the successful replies that arrived within the timeout."""
         replies = await self.query(selector, timeout_s, payload)

@@ -5,6 +5,10 @@ loop, and the loop, which parses every MAVLink frame, waits a switch interval (5
 the daemon's thread only waits on a pipe. The process builds the same workspace and planner from the
 mission's config once, and restores each posterior from its `state_bytes()` once (by version), so its
 plans are those the planner would make in the daemon (its seeded generator lives there, plan after plan).
+
+With `fleet.share` holding "routes" the process's planner is a `FleetPlanner` around the configured one,
+and each request carries the other boats to plan around (`plan_among`): a few small `PeerRoute`s, so
+the fleet's core stays synchronous in the process and the daemon's loop only waits on the pipe.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import logging
+from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -21,6 +26,7 @@ from numpy.typing import NDArray
 from missiond.config import MissionConfig
 from missiond.launcher import setup_for, spawn_pool
 from missiond.planning import PlanInfo, PlanningError, Route
+from missiond.planning.fleet import FleetPlanner, PeerRoute
 from missiond.planning.protocol import Belief
 
 logger = logging.getLogger(__name__)
@@ -39,7 +45,10 @@ def _init(config: MissionConfig) -> None:
 
     frame = build_frame(config)
     workspace = build_workspace(config, build_field(config.field, frame), frame)
-    _state["planner"] = build_planner(config.planner, workspace)
+    planner = build_planner(config.planner, workspace)
+    if config.fleet.shares_routes:
+        planner = FleetPlanner(planner, config.fleet.coordination())  # type: ignore[arg-type]
+    _state["planner"] = planner
     _state["model"] = (-1, None)
 
 
@@ -48,7 +57,11 @@ def _ready() -> bool:
 
 
 def _plan(
-    start: NDArray[np.float64], version: int, state: bytes | None, budget_m: float
+    start: NDArray[np.float64],
+    version: int,
+    state: bytes | None,
+    budget_m: float,
+    peers: tuple[PeerRoute, ...] | None = None,
 ) -> tuple[NDArray[np.float64], dict[str, Any]]:
     from missiond.gp import load_state
 
@@ -56,7 +69,13 @@ def _plan(
         if state is None:
             raise PlanningError(f"posterior version {version} was not sent to the planner process")
         _state["model"] = (version, load_state(state))
-    route: Route = _state["planner"].plan(start, _state["model"][1], budget_m)
+    planner, model = _state["planner"], _state["model"][1]
+    if peers is None:
+        route: Route = planner.plan(start, model, budget_m)
+    elif isinstance(planner, FleetPlanner):
+        route = planner.plan_among(peers, start, model, budget_m)
+    else:
+        raise PlanningError('the other boats were sent, but fleet.share does not hold "routes"')
     # A route's info holds a read-only mapping, which does not pickle: its fields cross as a dict.
     info = {f.name: getattr(route.info, f.name) for f in dataclasses.fields(route.info)}
     info["timings_s"] = dict(route.info.timings_s)
@@ -85,13 +104,22 @@ class ProcessPlanner:
 
     def plan(self, start: Any, belief: Belief, budget_m: float) -> Route:
         """A route from `start` on `belief` (a `mapper.Belief`), planned in the process."""
+        return self._request(start, belief, budget_m, None)
+
+    def plan_among(self, peers: Sequence[PeerRoute], start: Any, belief: Belief, budget_m: float) -> Route:
+        """`plan`, around the other boats `peers` (with `fleet.share` holding "routes")."""
+        return self._request(start, belief, budget_m, tuple(peers))
+
+    def _request(
+        self, start: Any, belief: Belief, budget_m: float, peers: tuple[PeerRoute, ...] | None
+    ) -> Route:
         state, version = getattr(belief, "state", None), getattr(belief, "version", None)
         if not isinstance(state, bytes) or not isinstance(version, int):
             raise TypeError("ProcessPlanner plans on a mapper.Belief (it sends the posterior's bytes)")
         point = np.asarray(start, dtype=np.float64)
         payload = None if version == self._sent_version else state
         try:
-            waypoints, info = self._pool.submit(_plan, point, version, payload, budget_m).result()
+            waypoints, info = self._pool.submit(_plan, point, version, payload, budget_m, peers).result()
         except BrokenProcessPool as exc:
             logger.warning("the planner process died: starting it again")
             self._pool = self._start()

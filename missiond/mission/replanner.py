@@ -6,6 +6,9 @@ the next one is asked for; it is spliced onto the route from the segment the boa
 not ready when the boat reaches the end of its route is a *missed deadline*: counted, never hidden (the
 follower holds the boat at the end of its route until the plan comes). Those rules are the
 `ReplanPolicy`'s (`missiond.mission.replan_policy`), which the benchmark's lockstep episode asks too.
+
+In a fleet (`fleet`, a `FleetPeers`: `missiond.mission.fleet_routes.FleetListener`) each plan is made
+around the other boats heard at that moment: asked on the loop, passed to the planner's `plan_among`.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from typing import Protocol, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +28,8 @@ from missiond.clock import Clock
 from missiond.mission.replan_policy import ReplanPolicy
 from missiond.mission.status import MissionStatus
 from missiond.planning import PlanningError, Route
-from missiond.planning.protocol import Belief, Planner
+from missiond.planning.fleet import PeerRoute
+from missiond.planning.protocol import Belief, Planner, PointLike
 from missiond.vehicle.adapter import FollowerProgress, PathFollower
 
 logger = logging.getLogger(__name__)
@@ -40,6 +45,29 @@ MIN_LEAD_WALL_S = 1.0
 """...and never with less than this many wall seconds of route left: a GP worker restarting (a process
 importing torch) starves the planner for most of a second on two shared cores, however fast the
 recent plans were. At 20x that is 20 m of route, on a real boat 1 m."""
+
+
+@runtime_checkable
+class PeerPlanner(Protocol):
+    """A planner that plans around other boats (`FleetPlanner`, `ProcessPlanner`)."""
+
+    def plan_among(
+        self, peers: Sequence[PeerRoute], start: PointLike, belief: Belief, budget_m: float
+    ) -> Route:
+        """A route from `start`, at most `budget_m` long, around `peers`."""
+        ...
+
+
+class FleetPeers(Protocol):
+    """The other boats for each plan, and where a plan's figures among them go."""
+
+    def peers(self) -> tuple[PeerRoute, ...]:
+        """The boats to plan around now (called on the loop)."""
+        ...
+
+    def planned(self, route: Route, start: NDArray[np.float64], peers: Sequence[PeerRoute]) -> None:
+        """A plan made from `start` around `peers`."""
+        ...
 
 
 def lead_m(plan_wall_s: Sequence[float], clock_scale: float, speed_mps: float) -> float:
@@ -72,8 +100,12 @@ class Replanner:
         clock_scale: float = 1.0,
         horizon_m: float = math.inf,
         margin_m: float = 0.0,
+        fleet: FleetPeers | None = None,
     ) -> None:
+        if fleet is not None and not isinstance(planner, PeerPlanner):
+            raise TypeError(f"{type(planner).__name__} cannot plan around other boats (no plan_among)")
         self.planner = planner
+        self.fleet = fleet
         self.follower = follower
         self.clock = clock
         self.status = status
@@ -141,8 +173,13 @@ class Replanner:
         start = self.route[-1]
         budget_m = self._budget_left_m()
         began = time.monotonic()
+        peers = self.fleet.peers() if self.fleet is not None else ()
         try:
-            route = await asyncio.to_thread(self.planner.plan, start, belief, budget_m)
+            if self.fleet is None:
+                route = await asyncio.to_thread(self.planner.plan, start, belief, budget_m)
+            else:  # every plan among the boats heard now, none among them too (a boat dropped is gone)
+                among = cast(PeerPlanner, self.planner).plan_among
+                route = await asyncio.to_thread(among, peers, start, belief, budget_m)
         except PlanningError as exc:
             self.policy.failed()
             logger.warning("replan from %s failed: %s", start.tolist(), exc)
@@ -153,6 +190,8 @@ class Replanner:
             self.policy.failed()
             logger.info("planner returned no path: %s", route.info.reason)
             return None
+        if self.fleet is not None:
+            self.fleet.planned(route, start, peers)
         if not self._still_ours():
             return None  # paused or overridden while planning: never take control back with a plan
         whole = self.policy.splice(route, self.follower.progress.waypoint_index)

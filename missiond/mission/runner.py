@@ -32,6 +32,7 @@ from missiond.mission.boat import connect_boat, refuse_outside_fence, sensor_nam
 from missiond.mission.builders import build_planner
 from missiond.mission.commands import CommandDesk
 from missiond.mission.daemon import Daemon
+from missiond.mission.fleet_routes import FleetListener, FleetRoutes
 from missiond.mission.gcs_report import GcsReport
 from missiond.mission.ingest import Ingest
 from missiond.mission.initial_survey import SurveyPlan, initial_route
@@ -89,6 +90,8 @@ class MissionParts:
     replanner: Replanner
     gcs: GcsLink
     desk: CommandDesk
+    fleet: FleetListener | None = None
+    """The other boats' routes, with `fleet.share` holding "routes"."""
 
 
 class MissionRunner:
@@ -173,6 +176,7 @@ class MissionRunner:
             save_progress=lambda progress: asyncio.to_thread(self.store.save_progress, progress),
             figures=lambda: self._figures(report),
         )
+        fleet = self._fleet(bus, link)
         replanner = Replanner(
             planner,  # its own process: RRT* never holds this process's GIL
             follower,
@@ -184,17 +188,21 @@ class MissionRunner:
             on_route=lambda route, whole: self._on_route(route, whole, report, reporter),
             speed_mps=config.guidance.cruise_speed_mps,
             clock_scale=clock.scale,
+            fleet=fleet,
         )
         await warming
         await writers
         mapper.on_update = lambda belief: self._on_update(belief, report, reporter)
         desk = command_desk(follower, clock)
         reporter.serve(desk.answer if config.zenoh.allow_commands else None)
-        return MissionParts(link, sitl, bus, report, follower, mapper, ingest, reporter, replanner, gcs, desk)
+        parts = (link, sitl, bus, report, follower, mapper, ingest, reporter, replanner, gcs, desk)
+        return MissionParts(*parts, fleet=fleet)
 
     def loops(self, parts: MissionParts) -> dict[str, Any]:
         """The components' loops, by name, for the daemon's TaskGroup."""
+        fleet = {"fleet": parts.fleet.run()} if parts.fleet is not None else {}
         return {
+            **fleet,
             "lag": self.lag.run(),
             "mapper": parts.mapper.run(),
             "replanner": parts.replanner.run(),
@@ -229,6 +237,28 @@ class MissionRunner:
         parts.report.event("started", self.config.planner.kind)
         self._event("started", self.config.planner.kind)
         notify(f"STATUS={self.status.phase}")
+
+    def _fleet(self, bus: ZenohBus, link: MavlinkLink) -> FleetListener | None:
+        """The other boats' routes for the plans (`fleet.share` holds "routes"), else None."""
+        fleet, mission = self.config.fleet, self.config.mission
+        if not fleet.shares_routes:
+            return None
+        origin = self.config.sitl if mission.vehicle == "sitl" else self.config.link
+        frame = LocalFrame(origin.origin_lat_deg, origin.origin_lon_deg, origin.origin_alt_m)
+
+        def own_xy() -> tuple[float, float] | None:
+            fix = link.last_fix
+            return None if fix is None else (fix.x_m, fix.y_m)
+
+        return FleetListener(
+            bus,
+            FleetRoutes(mission.vehicle_id, fleet.peer_timeout_s, frame),
+            fleet.prefix(self.config.zenoh.key_prefix),
+            self.clock,
+            self.status,
+            separation_m=fleet.separation_m,
+            own_xy=own_xy,
+        )
 
     def _ingest(self, bus: ZenohBus, mapper: Mapper) -> Ingest:
         origin = self.config.sitl if self.config.mission.vehicle == "sitl" else self.config.link
@@ -270,7 +300,8 @@ class MissionRunner:
             "seconds": route.info.seconds,
             "expected_information": route.info.expected_information,
         }
-        reporter.publish_path(whole.tolist(), info)
+        # x*: where this boat heads next, for the other boats of a fleet (fleet.count_goal).
+        reporter.publish_path(whole.tolist(), {**info, "x_star": route.info.x_star})
         self.recording.route(route, whole)
         self._event("replanned", f"{route.length_m:.0f} m")
         self.store.add_plan(self.time.now_s(), route.waypoints.tolist(), info)

@@ -76,6 +76,20 @@ class MissionStatus:
     """`mission.mcap` and the live view: messages written by topic, dropped, skipped, bytes, viewer."""
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
+    fleet_peers: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """With `fleet.share` "routes": each other boat heard (last heard, alive, in the plan, route to come
+    in metres, distance now in metres)."""
+    fleet_plans_among_peers: int = 0
+    """Plans made around at least one other boat."""
+    fleet_min_route_separation_m: float = math.nan
+    """The least distance between a route planned and the other boats' positions and routes to come, over
+    the plans that started clear of them (`fleet.separation_m` or more away)."""
+    fleet_starts_in_zone: int = 0
+    """Plans that started within `fleet.separation_m` of another boat (they only keep from coming closer)."""
+    fleet_peers_dropped: int = 0
+    """Boats dropped from the plan after their liveliness was gone for `fleet.peer_timeout_s`."""
+    fleet_rejected: dict[str, int] = field(default_factory=dict)
+    """Other boats' `path` and `pose` payloads refused, by reason."""
     reason: str = ""
     """Why the mission failed, or why it stopped unfinished."""
 

@@ -5,7 +5,8 @@
 | `status` | JSON: phase, sample counters, worker, replans, loop lag | queryable; 1 Hz |
 | `alive` | liveliness token while the daemon runs | liveliness |
 | `pose` | JSON: `{"t_s", "x_m", "y_m", "lat_deg", "lon_deg", "heading_deg", "speed_mps"}` | published 5 Hz |
-| `samples` | JSON: `{"id", "t_s", "x_m", "y_m", "value", "source"}` each accepted | published |
+| `samples` | JSON: `{"id", "t_s", "utc_s", "x_m", "y_m", "value", "source", "vehicle_id"}` | published |
+| `samples/history` | JSON: `{"vehicle_id", "after", "last_id", "more", "samples"}`; `after` | queryable |
 | `sensor` | JSON in: `{"t_s", "value", "x_m", "y_m"}` or `lat_deg`/`lon_deg` | subscribed |
 | `gp/batch` | `.npz`: `batch_id`, `x`, `y` (daemon -> GP worker) | published |
 | `gp/posterior` | `.npz`: JSON `header` (batch id, ok, ...) and `state` (worker -> daemon) | published |
@@ -82,6 +83,11 @@ class VehicleKeys:
         return self._key("samples")
 
     @property
+    def samples_history(self) -> str:
+        """This boat's committed samples after an id (selector `after`), in bounded chunks."""
+        return self._key("samples/history")
+
+    @property
     def events(self) -> str:
         """Mission events."""
         return self._key("events")
@@ -100,3 +106,22 @@ class VehicleKeys:
 def status_of_every_vehicle(prefix: str) -> str:
     """The status keys of all vehicles under `prefix`."""
     return f"{prefix}/*/status"
+
+
+def samples_of_every_vehicle(prefix: str) -> str:
+    """The `samples` keys of all vehicles under `prefix` (a fleet boat hears its peers' here)."""
+    return f"{prefix}/*/samples"
+
+
+def alive_of_every_vehicle(prefix: str) -> str:
+    """The liveliness tokens of all vehicles under `prefix`."""
+    return f"{prefix}/*/alive"
+
+
+def vehicle_of(key: str, prefix: str) -> str | None:
+    """The vehicle id of a key `<prefix>/<vehicle_id>/...`, or None when the key is not under `prefix`."""
+    parts = key.split("/")
+    head = prefix.split("/")
+    if len(parts) <= len(head) + 1 or parts[: len(head)] != head:
+        return None
+    return parts[len(head)]

@@ -46,6 +46,21 @@ class FleetOptions(Options):
     peer_timeout_s: float = option(
         10.0, 0.0, 3600.0, open_low=True, doc="a boat silent (no liveliness) this long leaves the plan"
     )
+    history_chunk: int = option(
+        500, 1, 10_000, doc="samples in one reply of a boat's sample history (a catch-up asks again for more)"
+    )
+    catchup_timeout_s: float = option(
+        5.0, 0.1, 600.0, doc="wall seconds one sample-history query waits for its reply"
+    )
+    catchup_retry_s: float = option(
+        2.0, 0.0, 3600.0, doc="wall seconds before a failed catch-up from a boat is tried again"
+    )
+    max_peers: int = option(
+        16, 1, 1000, doc="other boats whose samples are taken at most (the rest are refused: a flood of ids)"
+    )
+    samples_queue_size: int = option(
+        1024, 1, 1_000_000, doc="peer samples waiting for the loop at most (past it dropped, then caught up)"
+    )
     separation_m: float = _coordination("separation_m")
     route_spacing_m: float = _coordination("route_spacing_m")
     count_goal: bool = _coordination("count_goal")

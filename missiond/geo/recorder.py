@@ -58,14 +58,22 @@ class SurveyRecorder:
         """Samples the log refused (a non-finite time, position or value)."""
         return self.log.refused
 
-    def sample(self, time_s: float, x_m: float, y_m: float, value: float, fix_quality: int = -1) -> bool:
+    def sample(
+        self,
+        time_s: float,
+        x_m: float,
+        y_m: float,
+        value: float,
+        fix_quality: int = -1,
+        vehicle_id: str = "",
+    ) -> bool:
         """Log one accepted sample at once (CSV row flushed); False when it is not finite or not written.
 
         A full or failing disk never stops the mission: the failure is counted in `write_errors` and
         logged once; the sample is still learned (the mission's state database keeps it too).
         """
         try:
-            return self.log.append(time_s, x_m, y_m, value, fix_quality)
+            return self.log.append(time_s, x_m, y_m, value, fix_quality, vehicle_id)
         except (OSError, ValueError) as exc:  # ValueError: the file was closed under us
             if self.write_errors == 0:
                 logger.warning("sample log %s: %s (further failures are only counted)", self.log.path, exc)

@@ -3,7 +3,9 @@
 A row is flushed as soon as it is written, so a mission that dies keeps every sample it had taken.
 Columns: `time_utc` (ISO 8601), `time_s` (seconds since the Unix epoch), `lat_deg`, `lon_deg` (WGS84),
 `x_m`, `y_m` (local frame), `easting_m`, `northing_m` (output CRS), `value`, `fix_quality` (GPS_RAW_INT
-fix type: 0-1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed; -1 unknown).
+fix type: 0-1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed; -1 unknown), `vehicle_id` (the boat
+that measured it: in a fleet, the other boats' samples are in the map and in the log too; a log from
+before fleets has no such column, and its rows are read as they were).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ COLUMNS = (
     "northing_m",
     "value",
     "fix_quality",
+    "vehicle_id",
 )
 UNKNOWN_FIX = -1
 
@@ -85,7 +88,13 @@ class SampleLog:
             self._stream.write("\n")  # a row cut by a power loss: end it, so the next row is whole
 
     def append(
-        self, time_s: float, x_m: float, y_m: float, value: float, fix_quality: int = UNKNOWN_FIX
+        self,
+        time_s: float,
+        x_m: float,
+        y_m: float,
+        value: float,
+        fix_quality: int = UNKNOWN_FIX,
+        vehicle_id: str = "",
     ) -> bool:
         """Write one sample (local metres); False, and nothing written, when a number is not finite."""
         if not all(math.isfinite(v) for v in (time_s, x_m, y_m, value)):
@@ -106,6 +115,7 @@ class SampleLog:
                 f"{float(north):.3f}",
                 repr(float(value)),
                 int(fix_quality),
+                vehicle_id,
             )
         )
         self._stream.flush()

@@ -190,10 +190,12 @@ class Daemon:
         tasks["replanner"].cancel()
         # 2. HOLD, confirmed, unless an operator has the boat (never take it from them).
         await _hold(parts.link, parts.follower)
-        # 3. No new samples, then the last batch and every batch in flight learned (bounded).
-        if "ingest" in tasks:
-            tasks["ingest"].cancel()
-            await asyncio.gather(tasks["ingest"], return_exceptions=True)
+        # 3. No new samples (nor the other boats' of a fleet), then the last batch and every batch in
+        # flight learned (bounded).
+        for name in ("ingest", "fleet samples"):
+            if name in tasks:
+                tasks[name].cancel()
+                await asyncio.gather(tasks[name], return_exceptions=True)
         mission = self.wiring.config.mission
         if outcome == "signal":
             left_s = STOP_BUDGET_S - (time.monotonic() - began) - 2.0

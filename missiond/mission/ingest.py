@@ -1,8 +1,9 @@
 """Ingest: readings from MAVLink and the zenoh `sensor` key -> validated samples -> the ledger and log.
 
 Both sources end in `SampleLedger.offer`, so a reading from an external driver is checked exactly like
-one from the autopilot. Accepted samples are published on `samples`; the ledger hands them to the store
-in group commits (`commit_period_s`), and a sample counts as accepted once committed.
+one from the autopilot. The ledger hands accepted samples to the store in group commits
+(`commit_period_s`); a sample counts as accepted once committed, and is then published on `samples`
+(`publish`, with the boat's id and its time in UTC: what a fleet's other boats learn from).
 
 A `sensor` payload is JSON `{"t_s", "value", "x_m", "y_m"}` (or `lat_deg`/`lon_deg` instead of x/y),
 with an optional `"source"` naming the driver (timestamps are checked per source). `t_s` is the time the
@@ -30,7 +31,7 @@ from typing import Any
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
 from missiond.errors import MissiondError
-from missiond.mission.samples import Reading, Sample, SampleLedger
+from missiond.mission.samples import Reading, Sample, SampleLedger, sample_payload
 from missiond.vehicle.geodesy import LocalFrame
 from missiond.vehicle.link import MavlinkLink
 
@@ -131,6 +132,8 @@ class Ingest:
         self.sources: set[str] = set()
         """The zenoh sources taken so far (at most `max_sources`; never forgotten, so never rotated)."""
         self.ignored: dict[str, int] = {}
+        self.epoch_s = 0.0
+        """UTC seconds at mission clock 0 (the survey files' epoch)."""
 
     async def run(self, link: MavlinkLink | None) -> None:
         """Until cancelled: both sources and the group commits."""
@@ -184,21 +187,24 @@ class Ingest:
         self.ignored[key] = self.ignored.get(key, 0) + 1
 
     def _accept(self, result: Sample | str) -> Sample | str:
-        if isinstance(result, Sample):
-            if self.on_sample is not None:
-                self.on_sample(result)
-            self.bus.put_json(
-                self.keys.samples,
-                {
-                    "id": result.sample_id,
-                    "t_s": result.t_s,
-                    "x_m": result.x_m,
-                    "y_m": result.y_m,
-                    "value": result.value,
-                    "source": result.source,
-                },
-            )
+        if isinstance(result, Sample) and self.on_sample is not None:
+            self.on_sample(result)
         return result
+
+    def publish(self, committed: list[Sample]) -> None:
+        """This boat's own samples of a group commit on `samples` (a peer's are never published again).
+
+        Published once committed, not when accepted: a sample a crash loses before its commit was never
+        heard, so its id, used again after `--resume`, names one sample only (fleet peers rely on it).
+        """
+        own = self.ledger.vehicle_id
+        for sample in committed:
+            if sample.vehicle_id in ("", own):
+                self.bus.put_json(self.keys.samples, sample_payload(sample, self.utc_s(sample), own))
+
+    def utc_s(self, sample: Sample) -> float:
+        """A sample's time in Unix seconds: the autopilot's readings carry mission-clock time."""
+        return self.epoch_s + sample.t_s if sample.source == "mavlink" else sample.t_s
 
     async def _commits(self) -> None:
         while True:

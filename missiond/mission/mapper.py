@@ -45,7 +45,7 @@ from missiond.config import MissionConfig
 from missiond.field.types import grid_points
 from missiond.gp import MapperOptions, Regressor, load_state
 from missiond.launcher import setup_for, spawn_process
-from missiond.mission.samples import Batch, SampleLedger
+from missiond.mission.samples import Batch, Sample, SampleLedger
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import LearningRun, MissionStore
 from missiond.mission.worker import (
@@ -113,6 +113,8 @@ class Mapper:
         self.keys = VehicleKeys(config.zenoh.key_prefix, config.mission.vehicle_id)
         self.belief: Belief | None = None
         self.on_update: Callable[[Belief], None] = lambda belief: None
+        self.on_committed: Callable[[list[Sample]], None] = lambda samples: None
+        """Called with each group commit's samples once they are in the database (on the loop)."""
         self._checkpoint = checkpoint
         self._process: BaseProcess | None = None
         self._started_wall = 0.0
@@ -182,15 +184,15 @@ class Mapper:
                 # Shielded, and counted as saved when the write ends, not when this caller resumes: a
                 # caller cancelled meanwhile (ingest, at shutdown) left samples in the database that no
                 # batch would ever take (the final status said so: 24 samples never learned).
-                last_id = unsaved[-1].sample_id
                 commit = asyncio.ensure_future(asyncio.to_thread(self.store.add_samples, unsaved))
-                commit.add_done_callback(lambda done: self._saved(done, last_id))
+                commit.add_done_callback(lambda done: self._saved(done, unsaved))
                 self._committing = commit
                 await asyncio.shield(commit)
 
-    def _saved(self, commit: asyncio.Future[int], last_id: int) -> None:
+    def _saved(self, commit: asyncio.Future[int], saved: list[Sample]) -> None:
         if not commit.cancelled() and commit.exception() is None:
-            self._saved_through = max(self._saved_through, last_id)
+            self._saved_through = max(self._saved_through, saved[-1].sample_id)
+            self.on_committed(saved)  # published only now: a sample a crash loses was never heard
 
     def _take_batch(self) -> Batch | None:
         return self.ledger.take_batch(through_id=self._saved_through)

@@ -169,13 +169,18 @@ class Outputs:
     # -- while the mission runs --------------------------------------------------------------------
 
     def sample(self, sample: Sample) -> None:
-        """Log an accepted sample (and, for the autopilot's, the track point it was taken at)."""
-        if sample.source != "mavlink":  # external drivers stamp their readings in Unix seconds
-            self.recorder.sample(sample.t_s, sample.x_m, sample.y_m, sample.value)
+        """Log an accepted sample (and, for the autopilot's, the track point it was taken at).
+
+        Another boat's sample (a fleet's) carries its UTC time and is no point of this boat's track.
+        """
+        owner = sample.vehicle_id or self.vehicle_id
+        if owner != self.vehicle_id or sample.source != "mavlink":  # stamped in Unix seconds
+            self.recorder.sample(sample.t_s, sample.x_m, sample.y_m, sample.value, vehicle_id=owner)
             return
         time_s = self.epoch_s + sample.t_s  # the autopilot's readings carry mission-clock time
         fix = self.fixes.last_fix if self.fixes is not None else None  # the fix the reading was placed by
-        self.recorder.sample(time_s, sample.x_m, sample.y_m, sample.value, fix.fix_type if fix else -1)
+        quality = fix.fix_type if fix else -1
+        self.recorder.sample(time_s, sample.x_m, sample.y_m, sample.value, quality, owner)
         self.recorder.position(time_s, sample.x_m, sample.y_m)  # the track as dense as the samples
 
     def position(self, fix: PositionFix) -> None:
@@ -224,7 +229,7 @@ class Outputs:
         data = await off_loop(map_npz, belief, self.workspace)
         await off_loop(write_atomic, self.state_dir / "map.npz", data)
         await self.phase("survey files")
-        await off_loop(self.write_survey, belief, status.samples_used)
+        await off_loop(self.write_survey, belief, status.samples_used, status.samples_used_by_vehicle)
         await self.phase("rmse")
         status.rmse = await off_loop(self.rmse, belief)
 
@@ -238,8 +243,14 @@ class Outputs:
         """`status.json`, replaced atomically and on disk (a reader never sees half of it)."""
         write_atomic(self.state_dir / "status.json", json.dumps(status.to_dict(), indent=2).encode())
 
-    def write_survey(self, belief: Belief, samples_used: int) -> None:
-        """map.tif, map.nc and track.geojson beside samples.csv; a failure is logged, never fatal."""
+    def write_survey(
+        self, belief: Belief, samples_used: int, by_vehicle: dict[str, int] | None = None
+    ) -> None:
+        """map.tif, map.nc and track.geojson beside samples.csv; a failure is logged, never fatal.
+
+        The map's metadata says whose samples it learned: `vehicles` (comma-separated) and
+        `samples_used_by_vehicle` (`usv1=120,usv2=98`).
+        """
         from missiond.gp._base import learned_values
 
         depth = self.sensor_name == "depth"
@@ -249,7 +260,7 @@ class Outputs:
             quantity="elevation" if depth else self.sensor_name,
             units="m" if depth else "",
             hyperparameters=learned_values(belief.model),  # with the texture sd the variance includes
-            extra={"vehicle_id": self.vehicle_id, "samples_used": samples_used},
+            extra={"vehicle_id": self.vehicle_id, "samples_used": samples_used, **_vehicles(by_vehicle)},
         )
         try:
             bounds = self.workspace.bounds_m
@@ -270,6 +281,17 @@ class Outputs:
         water = np.isfinite(truth)
         mean, _ = belief.model.predict(points[water])
         return float(np.sqrt(np.mean((np.asarray(mean) - truth[water]) ** 2)))
+
+
+def _vehicles(by_vehicle: dict[str, int] | None) -> dict[str, str]:
+    """The map metadata naming the boats whose samples it learned (plain strings: GeoTIFF tags too)."""
+    if not by_vehicle:
+        return {}
+    counts = sorted(by_vehicle.items())
+    return {
+        "vehicles": ",".join(vid for vid, _ in counts),
+        "samples_used_by_vehicle": ",".join(f"{vid}={n}" for vid, n in counts),
+    }
 
 
 def summary(status: MissionStatus, state_dir: Path) -> str:

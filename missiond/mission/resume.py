@@ -53,7 +53,11 @@ def open_record(
     if resumed.checkpoint is not None:
         ledger.next_batch_id = resumed.checkpoint.batch_id + 1
         checkpoint = (resumed.checkpoint.batch_id, resumed.checkpoint.state)
-    ledger.next_sample_id = max(ledger.next_sample_id, store.committed + 1)
+    ledger.next_sample_id = max(ledger.next_sample_id, store.committed + 1, store.last_sample_id() + 1)
+    # This boat's own ids go on from its last committed one: contiguous, as the fleet's catch-up assumes.
+    ledger.next_own_id = max(ledger.next_own_id, store.last_origin_id(ledger.vehicle_id) + 1)
+    if resumed.checkpoint is not None:
+        ledger.used_by_vehicle = Counter(store.learned_by_vehicle(resumed.checkpoint.batch_id))
     point = ResumePoint(
         checkpoint,
         float(resumed.progress.get("mission_time_s", 0.0)),

@@ -33,6 +33,7 @@ from missiond.mission.builders import build_planner
 from missiond.mission.commands import CommandDesk
 from missiond.mission.daemon import Daemon
 from missiond.mission.fleet_routes import FleetListener, FleetRoutes
+from missiond.mission.fleet_samples import FleetSamples, build_fleet_samples
 from missiond.mission.gcs_report import GcsReport
 from missiond.mission.ingest import Ingest
 from missiond.mission.initial_survey import SurveyPlan, initial_route
@@ -92,6 +93,8 @@ class MissionParts:
     desk: CommandDesk
     fleet: FleetListener | None = None
     """The other boats' routes, with `fleet.share` holding "routes"."""
+    fleet_samples: FleetSamples | None = None
+    """The other boats' samples (one map), with `fleet.share` holding "samples"."""
 
 
 class MissionRunner:
@@ -109,9 +112,10 @@ class MissionRunner:
         self.keys = VehicleKeys(config.zenoh.key_prefix, mission.vehicle_id)
         self.status = MissionStatus(mission.vehicle_id)
         value_range = config.sensor.value_range((mission.value_min, mission.value_max))
-        self.ledger = SampleLedger(Validator(self.workspace.bounds_m, value_range, mission.fix_max_age_s))
+        validator = Validator(self.workspace.bounds_m, value_range, mission.fix_max_age_s)
+        self.ledger = SampleLedger(validator, vehicle_id=mission.vehicle_id)
         self.state_dir = Path(mission.state_dir)
-        self.store = MissionStore.open(self.state_dir, resume=resume)
+        self.store = MissionStore.open(self.state_dir, resume=resume, vehicle_id=mission.vehicle_id)
         self.point = open_record(self.store, config, self.ledger, self.status, resume=resume)
         self.time = MissionTime(self.clock, self.point.offset_s)
         self.outputs = Outputs(
@@ -162,6 +166,7 @@ class MissionRunner:
         warming = asyncio.ensure_future(asyncio.to_thread(planner.warm_up))  # in parallel, too
         writers = asyncio.ensure_future(asyncio.to_thread(preload_writers))  # the final save's memory, now
         ingest = self._ingest(bus, mapper)
+        shared = self._fleet_samples(bus, ingest, mapper)
         self.aggregator.ignored = lambda: dict(ingest.ignored)
         map_server = MapServer(self.workspace, limits=MapLimits.of(config.zenoh))
         stack.callback(map_server.close)  # its renderer's process, if a large grid started it
@@ -196,11 +201,13 @@ class MissionRunner:
         desk = command_desk(follower, clock)
         reporter.serve(desk.answer if config.zenoh.allow_commands else None)
         parts = (link, sitl, bus, report, follower, mapper, ingest, reporter, replanner, gcs, desk)
-        return MissionParts(*parts, fleet=fleet)
+        return MissionParts(*parts, fleet=fleet, fleet_samples=shared)
 
     def loops(self, parts: MissionParts) -> dict[str, Any]:
         """The components' loops, by name, for the daemon's TaskGroup."""
         fleet = {"fleet": parts.fleet.run()} if parts.fleet is not None else {}
+        if parts.fleet_samples is not None:
+            fleet["fleet samples"] = parts.fleet_samples.run()
         return {
             **fleet,
             "lag": self.lag.run(),
@@ -259,6 +266,25 @@ class MissionRunner:
             separation_m=fleet.separation_m,
             own_xy=own_xy,
         )
+
+    def _fleet_samples(self, bus: ZenohBus, ingest: Ingest, mapper: Mapper) -> FleetSamples | None:
+        """Own samples published once committed; the other boats' heard and served (one map), if shared."""
+        ingest.epoch_s = self.outputs.epoch_s
+        shared = build_fleet_samples(
+            self.config, bus, self.ledger, self.store, utc=ingest.utc_s, on_sample=self._on_sample
+        )
+        if shared is None:
+            mapper.on_committed = ingest.publish
+            return None
+
+        def published(samples: list[Sample]) -> None:
+            ingest.publish(samples)
+            shared.publish(samples, own_key=self.keys.samples)
+
+        mapper.on_committed = published
+        shared.serve(own_alive=self.keys.alive)
+        self.aggregator.fleet_figures = shared.figures
+        return shared
 
     def _ingest(self, bus: ZenohBus, mapper: Mapper) -> Ingest:
         origin = self.config.sitl if self.config.mission.vehicle == "sitl" else self.config.link

@@ -9,13 +9,23 @@ moment,
     received == used + rejected + pending
 
 where `pending` is what is buffered or in a batch the worker has not yet learned.
+
+In a fleet (`fleet.share` with "samples") the ledger also takes the other boats' accepted samples
+(`take_peer`): a peer sample counts once it is taken (received, then pending, then used) and the
+identity holds over both. What never enters the ledger is counted by the fleet component instead
+(a malformed or invalid peer payload: `fleet_rejected`; one already held: `fleet_duplicates`), so
+`rejected` stays this boat's own readings' rejections. A sample's identity is `(vehicle_id,
+origin_id)`: this boat numbers its own samples 1, 2, 3, ... (`next_own_id`, what it publishes), and
+every sample, its own and the peers', also gets a local `sample_id` (the store's row, the batches').
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,6 +60,29 @@ class Sample:
     y_m: float
     value: float
     source: str
+    vehicle_id: str = ""
+    """The boat that measured it ("" before fleets: this boat)."""
+    origin_id: int = 0
+    """Its id on that boat (what the boat publishes; 0: the same as `sample_id`)."""
+
+    @property
+    def origin(self) -> int:
+        """The id on the boat that measured it."""
+        return self.origin_id or self.sample_id
+
+
+def sample_payload(sample: Sample, utc_s: float, vehicle_id: str) -> dict[str, Any]:
+    """What a boat publishes on `samples` (and serves in its history) of one of its own committed samples."""
+    return {
+        "id": sample.origin,
+        "t_s": sample.t_s,
+        "utc_s": utc_s,
+        "x_m": sample.x_m,
+        "y_m": sample.y_m,
+        "value": sample.value,
+        "source": sample.source,
+        "vehicle_id": vehicle_id,
+    }
 
 
 @dataclass(frozen=True)
@@ -113,11 +146,19 @@ class SampleLedger:
     """Every reading offered, and where each accepted sample is: buffered, in a batch, or learned."""
 
     validator: Validator
+    vehicle_id: str = ""
+    """This boat's id, stamped on its own samples."""
     received: int = 0
     used: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     accepted_by_source: Counter[str] = field(default_factory=Counter)
+    used_by_vehicle: Counter[str] = field(default_factory=Counter)
+    """Samples learned by the boat that measured them (this boat's own under `vehicle_id`)."""
+    peer_taken: int = 0
+    """Peer samples taken into the ledger (part of `received`)."""
     next_sample_id: int = 1
+    next_own_id: int = 1
+    """The id of this boat's next own sample (contiguous: the fleet's catch-up asks by it)."""
     next_batch_id: int = 1
     _buffer: list[Sample] = field(default_factory=list)
     _in_flight: dict[int, Batch] = field(default_factory=dict)
@@ -139,7 +180,44 @@ class SampleLedger:
         self._last_t_s[reading.source] = reading.t_s
         self.accepted_by_source[reading.source] += 1
         value = -reading.value if depth else reading.value
-        sample = Sample(self.next_sample_id, reading.t_s, reading.x_m, reading.y_m, value, reading.source)
+        sample = Sample(
+            self.next_sample_id,
+            reading.t_s,
+            reading.x_m,
+            reading.y_m,
+            value,
+            reading.source,
+            self.vehicle_id,
+            self.next_own_id,
+        )
+        self.next_sample_id += 1
+        self.next_own_id += 1
+        self._buffer.append(sample)
+        self._unsaved.append(sample)
+        return sample
+
+    def peer_problem(self, reading: Reading) -> str | None:
+        """Why a peer's sample is refused (its value, position, time), or None.
+
+        Neither the fix age nor the order of its timestamps is checked: the boat that measured it did,
+        and a catch-up delivers a peer's samples out of order with the live ones.
+        """
+        return self.validator.problem(dataclasses.replace(reading, fix_age_s=0.0), None)
+
+    def take_peer(self, reading: Reading, vehicle_id: str, origin_id: int) -> Sample:
+        """A peer's sample, checked by `peer_problem` and not yet held, into the buffer under a local id."""
+        self.received += 1
+        self.peer_taken += 1
+        sample = Sample(
+            self.next_sample_id,
+            reading.t_s,
+            reading.x_m,
+            reading.y_m,
+            reading.value,
+            reading.source,
+            vehicle_id,
+            origin_id,
+        )
         self.next_sample_id += 1
         self._buffer.append(sample)
         self._unsaved.append(sample)
@@ -182,6 +260,7 @@ class SampleLedger:
         batch = self._in_flight.pop(batch_id, None)
         if batch is not None:
             self.used += len(batch.samples)
+            self.used_by_vehicle.update(s.vehicle_id or self.vehicle_id for s in batch.samples)
         return batch
 
     def failed(self, batch_id: int) -> None:

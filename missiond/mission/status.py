@@ -90,6 +90,27 @@ class MissionStatus:
     """Boats dropped from the plan after their liveliness was gone for `fleet.peer_timeout_s`."""
     fleet_rejected: dict[str, int] = field(default_factory=dict)
     """Other boats' `path` and `pose` payloads refused, by reason."""
+    samples_used_by_vehicle: dict[str, int] = field(default_factory=dict)
+    """Samples the model has learned, by the boat that measured them (this boat's own included)."""
+    samples_accepted_by_vehicle: dict[str, int] = field(default_factory=dict)
+    """Samples committed to the state database, by the boat that measured them (`samples_accepted`'s)."""
+    fleet_samples_received: int = 0
+    """With `fleet.share` "samples": the other boats' sample payloads heard, live and caught up."""
+    fleet_samples_rejected: dict[str, int] = field(default_factory=dict)
+    """Peer sample payloads refused, by reason (never in the ledger, so not in `samples_rejected`)."""
+    fleet_duplicates: int = 0
+    """Peer samples heard again (a catch-up overlapping the stream, a restart): dropped, not learned."""
+    fleet_samples_dropped: int = 0
+    """Peer samples dropped because their queue was full (a catch-up fetches them)."""
+    fleet_samples_through: dict[str, int] = field(default_factory=dict)
+    """Each other boat's id up to which every one of its samples has been seen."""
+    fleet_catchups: int = 0
+    """Catch-ups from the other boats' sample history completed."""
+    fleet_catchup_failures: int = 0
+    fleet_catchup_samples: int = 0
+    """Peer samples taken from history replies (the rest came live)."""
+    fleet_history_served: int = 0
+    """History queries of this boat's samples answered."""
     reason: str = ""
     """Why the mission failed, or why it stopped unfinished."""
 

@@ -102,6 +102,8 @@ class StatusAggregator:
         self.bus: ZenohBus | None = None
         self.sensor_key = ""
         self.ignored: Callable[[], dict[str, int]] = dict
+        self.fleet_figures: Callable[[MissionStatus], None] = lambda status: None
+        """The fleet's sample counters into the status (`FleetSamples.figures`), when the boats share them."""
 
     def watch(self, link: MavlinkLink, follower: PathFollower, bus: ZenohBus, sensor_key: str) -> None:
         """The vehicle and the bus, once they are up."""
@@ -150,6 +152,9 @@ class StatusAggregator:
         s.samples_by_source = dict(self.ledger.accepted_by_source)
         s.samples_accepted = self.store.committed
         s.readings_ignored = self.ignored()
+        s.samples_used_by_vehicle = dict(self.ledger.used_by_vehicle)
+        s.samples_accepted_by_vehicle = dict(self.store.committed_by_vehicle)
+        self.fleet_figures(s)
 
     def _phase(self, follower_state: str) -> Phase:
         if follower_state == "paused":

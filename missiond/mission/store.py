@@ -3,7 +3,10 @@
 What it holds, and why each is enough to resume:
 
 - `samples`: every accepted sample (group commits; a sample counts as *accepted* once committed), with
-  the id of the batch that taught it to the model once a checkpoint covers it;
+  the id of the batch that taught it to the model once a checkpoint covers it, and whose it is: the
+  boat that measured it and its id there (`vehicle_id`, `origin_id`, unique together, so a fleet
+  peer's sample delivered twice, or again after a restart, is one row). A database from before fleets
+  gets both columns when it is opened: its rows are this boat's, under their own ids;
 - `checkpoints`: the model's `state_bytes()` after each update, written in the same transaction that
   marks its samples learned, so a checkpoint and "which samples it knows" can never disagree;
 - `learning`: how each update's hyperparameter learning ended (per learning run: its objective
@@ -24,6 +27,7 @@ import logging
 import sqlite3
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +45,8 @@ KEEP_CHECKPOINTS = 3
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS samples (
-    id INTEGER PRIMARY KEY, t_s REAL, x_m REAL, y_m REAL, value REAL, source TEXT, batch_id INTEGER
+    id INTEGER PRIMARY KEY, t_s REAL, x_m REAL, y_m REAL, value REAL, source TEXT, batch_id INTEGER,
+    vehicle_id TEXT NOT NULL DEFAULT '', origin_id INTEGER
 );
 CREATE INDEX IF NOT EXISTS samples_unlearned ON samples (batch_id) WHERE batch_id IS NULL;
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -55,6 +60,9 @@ CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY AUTOINCREMENT, t_s REAL, event TEXT, detail TEXT
 );
 """
+_ORIGIN_INDEX = "CREATE UNIQUE INDEX IF NOT EXISTS samples_origin ON samples (vehicle_id, origin_id)"
+"""A sample's identity: the boat that measured it and its id there (made after a migration adds them)."""
+_SAMPLE_COLUMNS = "id, t_s, x_m, y_m, value, source, vehicle_id, origin_id"
 
 
 class StateDirError(MissiondError):
@@ -104,17 +112,45 @@ class Resumed:
 class MissionStore:
     """`MissionStore.open(state_dir, resume=...)`: the database of one mission."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, vehicle_id: str = "") -> None:
         self.path = path
+        self.vehicle_id = vehicle_id
+        """This boat's id: the owner of the rows of a database from before fleets."""
         self._lock = threading.Lock()
         self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable at each checkpoint of WAL
         self._db.executescript(_SCHEMA)
+        self.migrated = self._migrate()
+        """True when this open added the sample identity columns to an older database."""
         self.committed = self._count("SELECT COUNT(*) FROM samples")
+        self.committed_by_vehicle: dict[str, int] = self._by_vehicle(
+            "SELECT vehicle_id, COUNT(*) FROM samples"
+        )
+        """Committed samples by the boat that measured them."""
+
+    def _migrate(self) -> bool:
+        """Add `vehicle_id` and `origin_id` to a database from before fleets (its rows: this boat's)."""
+        columns = {str(row[1]) for row in self._db.execute("PRAGMA table_info(samples)")}
+        migrated = "origin_id" not in columns
+        if migrated:
+            with self._transaction():
+                self._db.execute("ALTER TABLE samples ADD COLUMN vehicle_id TEXT NOT NULL DEFAULT ''")
+                self._db.execute("ALTER TABLE samples ADD COLUMN origin_id INTEGER")
+        # Rows without an owner are this boat's own, under their own ids (also a table made before
+        # the owner was known: `vehicle_id` was "" then).
+        if self.vehicle_id:
+            with self._transaction():
+                self._db.execute(
+                    "UPDATE samples SET vehicle_id = ? WHERE vehicle_id = ''", (self.vehicle_id,)
+                )
+        with self._transaction():
+            self._db.execute("UPDATE samples SET origin_id = id WHERE origin_id IS NULL")
+        self._db.execute(_ORIGIN_INDEX)
+        return migrated
 
     @classmethod
-    def open(cls, state_dir: Path, *, resume: bool) -> MissionStore:
+    def open(cls, state_dir: Path, *, resume: bool, vehicle_id: str = "") -> MissionStore:
         """Open (or create) the database; refuse an unfinished mission unless `resume`."""
         try:
             state_dir.mkdir(parents=True, exist_ok=True)
@@ -123,7 +159,7 @@ class MissionStore:
         path = state_dir / DATABASE
         existing = path.exists()
         try:
-            store = cls(path)
+            store = cls(path, vehicle_id)
         except sqlite3.Error as exc:
             raise StateDirError(f"state dir {state_dir}: {path.name} is not usable: {exc}") from exc
         state = store.get_meta("state") if existing else None
@@ -138,7 +174,7 @@ class MissionStore:
             path.rename(state_dir / f"mission-{int(time.time())}.sqlite")
             for suffix in ("-wal", "-shm"):
                 (state_dir / (DATABASE + suffix)).unlink(missing_ok=True)
-            store = cls(path)
+            store = cls(path, vehicle_id)
         if resume and not existing:
             store.close()
             path.unlink(missing_ok=True)
@@ -173,17 +209,74 @@ class MissionStore:
     # -- samples and checkpoints ---------------------------------------------------------------------
 
     def add_samples(self, samples: Sequence[Sample]) -> int:
-        """Commit accepted samples (one group commit); the number committed so far."""
+        """Commit accepted samples (one group commit); the number committed so far.
+
+        A sample whose row id or identity (vehicle, origin id) is already there is not added again.
+        """
+        added: Counter[str] = Counter()
         if samples:
-            rows = [(s.sample_id, s.t_s, s.x_m, s.y_m, s.value, s.source) for s in samples]
             with self._lock, self._transaction():
-                cursor = self._db.executemany(
-                    "INSERT OR IGNORE INTO samples (id, t_s, x_m, y_m, value, source) "
-                    "VALUES (?, ?, ?, ?, ?, ?)",
-                    rows,
-                )
-                self.committed += max(cursor.rowcount, 0)
+                for s in samples:
+                    owner = s.vehicle_id or self.vehicle_id
+                    cursor = self._db.execute(
+                        f"INSERT OR IGNORE INTO samples ({_SAMPLE_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (s.sample_id, s.t_s, s.x_m, s.y_m, s.value, s.source, owner, s.origin),
+                    )
+                    if cursor.rowcount > 0:
+                        added[owner] += 1
+            self.committed += added.total()
+            for owner, n in added.items():
+                self.committed_by_vehicle[owner] = self.committed_by_vehicle.get(owner, 0) + n
         return self.committed
+
+    def history(self, vehicle_id: str, after_id: int, limit: int) -> list[Sample]:
+        """`vehicle_id`'s committed samples with origin ids above `after_id`, in id order, at most `limit`."""
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT {_SAMPLE_COLUMNS} FROM samples WHERE vehicle_id = ? AND origin_id > ? "
+                "ORDER BY origin_id LIMIT ?",
+                (vehicle_id, after_id, limit),
+            ).fetchall()
+        return [_sample(r) for r in rows]
+
+    def origin_ids(self, exclude: str) -> dict[str, list[int]]:
+        """The origin ids held of every boat but `exclude`, sorted (what a fleet boat has of its peers)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT vehicle_id, origin_id FROM samples WHERE vehicle_id != ? "
+                "ORDER BY vehicle_id, origin_id",
+                (exclude,),
+            ).fetchall()
+        held: dict[str, list[int]] = {}
+        for vehicle_id, origin_id in rows:
+            held.setdefault(str(vehicle_id), []).append(int(origin_id))
+        return held
+
+    def last_origin_id(self, vehicle_id: str) -> int:
+        """The highest origin id committed of `vehicle_id` (0: none)."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT MAX(origin_id) FROM samples WHERE vehicle_id = ?", (vehicle_id,)
+            ).fetchone()
+        return int(row[0] or 0)
+
+    def last_sample_id(self) -> int:
+        """The highest local sample id committed (0: none): a resumed ledger numbers on after it."""
+        with self._lock:
+            row = self._db.execute("SELECT MAX(id) FROM samples").fetchone()
+        return int(row[0] or 0)
+
+    def learned_by_vehicle(self, through_batch_id: int) -> dict[str, int]:
+        """Samples learned by the checkpoint of `through_batch_id`, by the boat that measured them."""
+        return self._by_vehicle(
+            "SELECT vehicle_id, COUNT(*) FROM samples WHERE batch_id IS NOT NULL AND batch_id <= ?",
+            (through_batch_id,),
+        )
+
+    def _by_vehicle(self, sql: str, parameters: tuple[Any, ...] = ()) -> dict[str, int]:
+        with self._lock:
+            rows = self._db.execute(sql + " GROUP BY vehicle_id", parameters).fetchall()
+        return {str(r[0]): int(r[1]) for r in rows}
 
     def checkpoint(
         self,
@@ -254,11 +347,10 @@ class MissionStore:
         later = 2**62 if after_batch_id is None else after_batch_id
         with self._lock:
             rows = self._db.execute(
-                "SELECT id, t_s, x_m, y_m, value, source FROM samples "
-                "WHERE batch_id IS NULL OR batch_id > ? ORDER BY id",
+                f"SELECT {_SAMPLE_COLUMNS} FROM samples WHERE batch_id IS NULL OR batch_id > ? ORDER BY id",
                 (later,),
             ).fetchall()
-        return [Sample(int(r[0]), r[1], r[2], r[3], r[4], str(r[5])) for r in rows]
+        return [_sample(r) for r in rows]
 
     def resumed(self, restores: Callable[[bytes], bool] | None = None) -> Resumed:
         """What a resumed mission starts from: checkpoint, unlearned samples, saved progress.
@@ -303,6 +395,11 @@ class MissionStore:
 
     def _transaction(self) -> _Transaction:
         return _Transaction(self._db)
+
+
+def _sample(row: Sequence[Any]) -> Sample:
+    """A `samples` row (`_SAMPLE_COLUMNS`) as a Sample."""
+    return Sample(int(row[0]), row[1], row[2], row[3], row[4], str(row[5]), str(row[6]), int(row[7]))
 
 
 class _Transaction:

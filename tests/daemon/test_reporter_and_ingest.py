@@ -133,17 +133,21 @@ def _ingest(bus: _Bus, ledger: SampleLedger, logged: list[Sample], max_sources: 
 
 
 def test_a_good_sensor_payload_is_logged_and_published_and_a_bad_one_counted() -> None:
-    """An accepted reading reaches the survey log and the `samples` key; a malformed one is a rejection."""
+    """An accepted reading reaches the survey log at once and the `samples` key once committed (with the
+    boat's id and its UTC time); a malformed one is a rejection."""
     bus = _Bus()
     logged: list[Sample] = []
-    ledger = SampleLedger(Validator(WORKSPACE.bounds_m, (-50.0, 50.0), fix_max_age_s=2.0))
+    ledger = SampleLedger(Validator(WORKSPACE.bounds_m, (-50.0, 50.0), fix_max_age_s=2.0), vehicle_id="usv1")
     ingest = _ingest(bus, ledger, logged)
     reading = {"t_s": time.time(), "value": -3.0, "x_m": 10.0, "y_m": 20.0, "source": "probe"}
     sample = ingest.offer_payload(json.dumps(reading).encode())
     assert isinstance(sample, Sample)
     assert logged == [sample]
+    assert bus.on(KEYS.samples) == []  # not before its commit: a crash could still lose it
+    ingest.publish(ledger.take_unsaved())
     [published] = bus.on(KEYS.samples)
-    assert json.loads(published)["value"] == -3.0
+    body = json.loads(published)
+    assert (body["value"], body["id"], body["vehicle_id"], body["utc_s"]) == (-3.0, 1, "usv1", reading["t_s"])
     assert ingest.offer_payload(b"not json") == "malformed payload"
     assert ledger.rejected == {"malformed payload": 1}
     assert ledger.balanced()

@@ -55,6 +55,9 @@ class FleetOptions(Options):
     catchup_retry_s: float = option(
         2.0, 0.0, 3600.0, doc="wall seconds before a failed catch-up from a boat is tried again"
     )
+    catchup_period_s: float = option(
+        10.0, 0.0, 3600.0, doc="wall seconds between asks of every boat alive for samples missed (0: never)"
+    )
     max_peers: int = option(
         16, 1, 1000, doc="other boats whose samples are taken at most (the rest are refused: a flood of ids)"
     )
@@ -65,6 +68,7 @@ class FleetOptions(Options):
     route_spacing_m: float = _coordination("route_spacing_m")
     count_goal: bool = _coordination("count_goal")
     prior_lengthscale_m: float = _coordination("prior_lengthscale_m")
+    outside_region_variance: float = _coordination("outside_region_variance")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -95,4 +99,5 @@ class FleetOptions(Options):
             route_spacing_m=self.route_spacing_m,
             count_goal=self.count_goal,
             prior_lengthscale_m=self.prior_lengthscale_m,
+            outside_region_variance=self.outside_region_variance,
         )

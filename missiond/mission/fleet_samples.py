@@ -14,7 +14,8 @@ unique index on the identity is the second guard.
 
 Catch-up asks a peer for its history after `through`: when the peer's liveliness token appears (at
 start, a late join or a resume: the tokens already there; after a router restart: the tokens again)
-and when a live sample leaves a gap (a dropped or lost message). The replies are chunked: the client
+when a live sample leaves a gap (a dropped or lost message), and every `fleet.catchup_period_s` from
+each boat alive (a boat's last samples lost leave no gap to see). The replies are chunked: the client
 asks again from the last id while the peer says there is more. The history is the peer's word on what
 exists: once a catch-up ends, `through` moves to the peer's last id, so a hole there (ids it never
 committed) is not asked for again and again.
@@ -311,6 +312,8 @@ class FleetSamples:
         self._wanted: asyncio.Queue[str] = asyncio.Queue()
         self._queued: set[str] = set()
         self._retry_at: dict[str, float] = {}
+        self.alive: set[str] = set()
+        """The other boats whose liveliness token is there now."""
 
     def figures(self, status: MissionStatus) -> None:
         """The fleet's sample counters into `status` (the aggregator's refresh: one snapshot)."""
@@ -365,6 +368,7 @@ class FleetSamples:
             group.create_task(self._live(), name="fleet samples")
             group.create_task(self._alive(), name="fleet liveliness")
             group.create_task(self._catchups(), name="fleet catch-up")
+            group.create_task(self._periodic(), name="fleet periodic catch-up")
 
     async def _live(self) -> None:
         queue_size = self.options.samples_queue_size
@@ -392,10 +396,22 @@ class FleetSamples:
     async def _alive(self) -> None:
         async for key, alive in self.bus.liveliness(alive_of_every_vehicle(self.prefix)):
             vehicle_id = vehicle_of(key, self.prefix)
-            if not alive or vehicle_id is None or vehicle_id == self.core.vehicle_id:
+            if vehicle_id is None or vehicle_id == self.core.vehicle_id:
                 continue
-            if VEHICLE_ID.fullmatch(vehicle_id):
+            if not alive:
+                self.alive.discard(vehicle_id)
+            elif VEHICLE_ID.fullmatch(vehicle_id) and len(self.alive) < self.options.max_peers:
+                self.alive.add(vehicle_id)
                 self.want(vehicle_id)  # there at our start, joined, or back after a router restart
+
+    async def _periodic(self) -> None:
+        # A boat's last samples lost in transit leave no gap to see: a periodic ask finds them (an
+        # answer with nothing new is a few bytes).
+        period_s = self.options.catchup_period_s
+        while period_s > 0:
+            await asyncio.sleep(period_s)
+            for vehicle_id in sorted(self.alive):
+                self.want(vehicle_id)
 
     def want(self, vehicle_id: str) -> None:
         """Ask `vehicle_id` for what this boat lacks (once: a request already waiting covers it)."""

@@ -254,9 +254,15 @@ class FakePeer:
 
 
 @contextlib.asynccontextmanager
-async def _boat(tmp_path: Path, endpoint: str) -> AsyncIterator[FleetSamples]:
+async def _boat(tmp_path: Path, endpoint: str, period_s: float = 0.0) -> AsyncIterator[FleetSamples]:
     store = MissionStore.open(tmp_path / "usv1", resume=False, vehicle_id="usv1")
-    options = FleetOptions(share=["samples"], history_chunk=10, catchup_timeout_s=10.0, catchup_retry_s=0.2)
+    options = FleetOptions(
+        share=["samples"],
+        history_chunk=10,
+        catchup_timeout_s=10.0,
+        catchup_retry_s=0.2,
+        catchup_period_s=period_s,
+    )
     async with ZenohBus(ZenohOptions(listen=[endpoint], key_prefix=PREFIX)) as bus:
         core = peer_samples(_ledger(), store, options)
         fleet = FleetSamples(bus, core, store, options, PREFIX, utc=lambda s: s.t_s)
@@ -317,6 +323,21 @@ async def test_a_late_boat_catches_up_learns_each_sample_once_and_hears_no_outsi
         assert counters.received == counters.duplicates + 30
         assert not counters.rejected
         assert ledger.balanced()
+
+
+@pytest.mark.network
+async def test_the_last_samples_lost_are_found_by_the_periodic_catch_up(tmp_path: Path) -> None:
+    """Samples lost at the end of a peer's stream leave no gap; the periodic ask finds them."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    async with _boat(tmp_path, endpoint, period_s=0.2) as fleet:
+        async with ZenohBus(ZenohOptions(listen=[], connect=[endpoint], key_prefix=PREFIX)) as peer_bus:
+            peer = FakePeer(peer_bus, "usv2", chunk=10)
+            peer.serve()
+            await eventually("the peer is alive", lambda: "usv2" in fleet.alive, 30.0)
+            peer.commit(4, publish=False)  # never heard live, and nothing after them
+            await eventually("found", lambda: fleet.core.through("usv2") == 4, 30.0)
+        await eventually("the peer is gone", lambda: "usv2" not in fleet.alive, 30.0)
+    assert not fleet.core.has_gap("usv2")
 
 
 def _subscribed(peer_bus: ZenohBus, key: str = f"{PREFIX}/usv2/samples") -> bool:

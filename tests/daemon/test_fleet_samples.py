@@ -17,6 +17,7 @@ import pytest
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.bus.keys import vehicle_of
+from missiond.bus.router import Router
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config.fleet_options import FleetOptions
 from missiond.geo.samples_log import SampleLog
@@ -338,6 +339,38 @@ async def test_the_last_samples_lost_are_found_by_the_periodic_catch_up(tmp_path
             await eventually("found", lambda: fleet.core.through("usv2") == 4, 30.0)
         await eventually("the peer is gone", lambda: "usv2" not in fleet.alive, 30.0)
     assert not fleet.core.has_gap("usv2")
+
+
+@pytest.mark.network
+async def test_after_a_router_restart_a_boat_catches_up_what_was_lost(tmp_path: Path) -> None:
+    """Both boats clients of a router: samples a peer commits while the router is down are caught up
+    once it is back (the peer's token appears again), each once."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    client = ZenohOptions(mode="client", listen=[], connect=[endpoint], key_prefix=PREFIX)
+    store = MissionStore.open(tmp_path / "usv1", resume=False, vehicle_id="usv1")
+    options = FleetOptions(
+        share=["samples"], catchup_timeout_s=10.0, catchup_retry_s=0.2, catchup_period_s=0.0
+    )
+    with contextlib.ExitStack() as first_router:
+        first_router.enter_context(Router([endpoint]))
+        async with ZenohBus(client) as boat_bus, ZenohBus(client) as peer_bus:
+            core = peer_samples(_ledger(), store, options)
+            fleet = FleetSamples(boat_bus, core, store, options, PREFIX, utc=lambda s: s.t_s)
+            task = asyncio.create_task(fleet.run())
+            peer = FakePeer(peer_bus, "usv2", chunk=10)
+            peer.serve()
+            await eventually("the peer is alive", lambda: "usv2" in fleet.alive, 30.0)
+            first_router.close()  # the router stops; both sessions stay open
+            await eventually("the router is gone", lambda: "usv2" not in fleet.alive, 60.0)
+            peer.commit(6)  # published into nowhere
+            with Router([endpoint]):  # the same endpoint: the clients reconnect to it
+                await eventually("caught up", lambda: core.through("usv2") == 6, 120.0)
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+    assert core.counters.catchup_samples == 6  # by the history: the live ones were lost
+    taken = [s.origin for s in fleet.core.ledger.take_unsaved() if s.vehicle_id == "usv2"]
+    assert sorted(taken) == [1, 2, 3, 4, 5, 6]
+    store.close()
 
 
 def _subscribed(peer_bus: ZenohBus, key: str = f"{PREFIX}/usv2/samples") -> bool:

@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_client(status)
     status.add_argument("--json", action="store_true", help="print the status JSON (one object a line)")
     status.add_argument("--watch", action="store_true", help="repeat every second until interrupted")
+    status.add_argument("--fleet", action="store_true", help="every boat under the prefix, one row a boat")
     status.set_defaults(handler=cmd_status)
 
     fetch = commands.add_parser("map", parents=[common], help="fetch the live map over zenoh")
@@ -91,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     fetch.add_argument("--res", type=int, default=100, help="cells a side (2..1000)")
     fetch.add_argument("--layer", default="all", choices=["mean", "var", "entropy", "all"])
     fetch.add_argument("--out", type=Path, required=True, help="FILE.npz, .json, .png, .tif or .nc")
+    fetch.add_argument("--fleet", action="store_true", help="draw every other boat's track and route too")
     fetch.set_defaults(handler=cmd_map)
 
     router = commands.add_parser("router", parents=[common], help="run a zenoh router for a fleet (loopback)")
@@ -183,14 +185,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     """Print a running daemon's status (or every vehicle's); exit 1 when none answers."""
     config = load_from_args(args)
-    from missiond.bus.client import ClientError, client_options, fetch_status, format_status
+    from missiond.bus.client import ClientError, client_options, fetch_status, format_fleet, format_status
 
     try:
         options = client_options(config.zenoh, args.connect)
         while True:
-            statuses = fetch_status(options, args.vehicle)
-            for status in sorted(statuses, key=lambda s: str(s.get("vehicle_id"))):
-                print(json.dumps(status) if args.json else format_status(status) + "\n", flush=True)
+            statuses = fetch_status(options, None if args.fleet else args.vehicle)
+            statuses.sort(key=lambda s: str(s.get("vehicle_id")))
+            if args.fleet and not args.json:  # one row a boat
+                print(format_fleet(statuses) + "\n", flush=True)
+            else:
+                for status in statuses:
+                    print(json.dumps(status) if args.json else format_status(status) + "\n", flush=True)
             if not args.watch:
                 return 0
             time.sleep(1.0)
@@ -215,7 +221,8 @@ def cmd_map(args: argparse.Namespace) -> int:
 
     try:
         options = client_options(config.zenoh, args.connect)
-        grid, path = fetch_map(options, args.vehicle or config.mission.vehicle_id, args.res, args.layer)
+        vehicle = args.vehicle or config.mission.vehicle_id
+        grid, path = fetch_map(options, vehicle, args.res, args.layer, fleet=args.fleet)
         write_map(grid, path, args.out, frame=_frame_for(args.out, config))
     except (ClientError, OSError) as exc:
         print(f"missiond map: {exc}", file=sys.stderr)

@@ -94,8 +94,14 @@ def fetch_status(options: ZenohOptions, vehicle: str | None) -> list[dict[str, A
         return [json.loads(payload) for _, payload in _ask(session, selector)]
 
 
-def fetch_map(options: ZenohOptions, vehicle: str, res: int, layer: str) -> tuple[bytes, dict[str, Any]]:
-    """The map's `.npz` bytes and the path (waypoints, track) of one vehicle."""
+def fetch_map(
+    options: ZenohOptions, vehicle: str, res: int, layer: str, *, fleet: bool = False
+) -> tuple[bytes, dict[str, Any]]:
+    """The map's `.npz` bytes and the path (waypoints, track) of one vehicle.
+
+    With `fleet`, the path also holds `fleet`: every other boat's path under the prefix, by vehicle
+    (a boat of a fleet sharing samples serves the fleet's map: this draws every boat on it).
+    """
     prefix = f"{options.key_prefix}/{vehicle}"
     with _session(options) as session:
         _ask(session, f"{prefix}/status")  # reached within QUERY_TIMEOUT_S; the map may take longer
@@ -105,7 +111,24 @@ def fetch_map(options: ZenohOptions, vehicle: str, res: int, layer: str) -> tupl
             path = json.loads(_ask(session, f"{prefix}/path")[0][1])
         except ClientError:
             path = {}
+        if fleet:
+            path["fleet"] = _other_paths(session, options.key_prefix, vehicle)
     return grid, path
+
+
+def _other_paths(session: Any, prefix: str, vehicle: str) -> dict[str, Any]:
+    """The `path` replies of every boat under `prefix` but `vehicle` (none answering: none)."""
+    from missiond.bus.zenoh_bus import query_blocking
+
+    paths: dict[str, Any] = {}
+    for reply in query_blocking(session, f"{prefix}/*/path", QUERY_TIMEOUT_S):
+        other = reply.key[len(prefix) + 1 :].split("/")[0]
+        if reply.ok and other != vehicle:
+            try:
+                paths[other] = json.loads(reply.payload)
+            except ValueError:
+                continue  # a boat's bad reply leaves it off the map, not the map off
+    return paths
 
 
 def format_status(status: dict[str, Any]) -> str:
@@ -149,6 +172,50 @@ def format_status(status: dict[str, Any]) -> str:
     ]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+FLEET_COLUMNS = (
+    ("vehicle", 10),
+    ("phase", 10),
+    ("follower", 10),
+    ("time s", 7),
+    ("driven m", 8),
+    ("used", 6),
+    ("accepted", 8),
+    ("peers", 5),
+    ("closest m", 9),
+    ("in zone", 7),
+    ("rejected", 8),
+)
+
+
+def format_fleet(statuses: list[dict[str, Any]]) -> str:
+    """One row a boat: phase, progress, samples, the boats it plans around and how close it planned."""
+
+    def cell(value: Any) -> str:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "-"
+        return f"{value:.0f}" if isinstance(value, float) else str(value)
+
+    lines = ["  ".join(f"{name:<{width}}" for name, width in FLEET_COLUMNS).rstrip()]
+    for status in sorted(statuses, key=lambda s: str(s.get("vehicle_id"))):
+        peers = status.get("fleet_peers") or {}
+        values = (
+            status.get("vehicle_id"),
+            status.get("phase"),
+            status.get("follower"),
+            status.get("mission_time_s"),
+            status.get("travelled_m"),
+            status.get("samples_used"),
+            status.get("samples_accepted"),
+            sum(1 for row in peers.values() if isinstance(row, dict) and row.get("in_plan")),
+            status.get("fleet_min_route_separation_m"),
+            status.get("fleet_starts_in_zone"),
+            sum((status.get("fleet_rejected") or {}).values()),
+        )
+        cells = [f"{cell(v):<{width}}" for v, (_, width) in zip(values, FLEET_COLUMNS, strict=True)]
+        lines.append("  ".join(cells).rstrip())
+    return "\n".join(lines)
 
 
 def write_map(grid_npz: bytes, path: dict[str, Any], out: Path, frame: Frame | None = None) -> None:

@@ -53,4 +53,18 @@ def _lines(axis: Any, path: dict[str, Any]) -> None:
         axis.plot(track[:, 0], track[:, 1], color="black", lw=0.6)
     if len(route):
         axis.plot(route[:, 0], route[:, 1], color="tab:red", lw=1.2, ls="--", label="planned route")
+    for index, (vehicle, other) in enumerate(sorted((path.get("fleet") or {}).items())):
+        _other_boat(axis, str(vehicle), other, f"C{(index + 2) % 10}")  # C0/C1 look like the map's
     axis.plot([], [], color="0.55", lw=6, label="land / obstacles")
+
+
+def _other_boat(axis: Any, vehicle: str, path: Any, color: str) -> None:
+    """Another boat of the fleet: its driven track and its planned route, in its own colour."""
+    if not isinstance(path, dict):
+        return
+    track = np.asarray(path.get("track") or [], dtype=float).reshape(-1, 2)
+    route = np.asarray(path.get("waypoints") or [], dtype=float).reshape(-1, 2)
+    if len(track):
+        axis.plot(track[:, 0], track[:, 1], color=color, lw=1.2, label=f"{vehicle} track")
+    if len(route):
+        axis.plot(route[:, 0], route[:, 1], color=color, lw=1.0, ls=":", label=f"{vehicle} route")

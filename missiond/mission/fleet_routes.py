@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from missiond.bus import ZenohBus
+from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
 from missiond.mission.status import MissionStatus
 from missiond.planning import Route
@@ -49,6 +49,8 @@ MAX_COORDINATE_M = 1.0e7
 MAX_PAYLOAD_BYTES = 512 * 1024
 """A peer's `path` or `pose` payload at most: a route of `MAX_ROUTE_POINTS` waypoints as JSON fits."""
 FRAME_TOLERANCE_M = 5.0
+OWN_POSE_PERIOD_S = 0.2
+"""Wall seconds between two poses published under another fleet prefix (the reporter's 5 Hz)."""
 STATUS_PERIOD_S = 1.0
 """Wall seconds between two refreshes of `fleet_peers` in the status."""
 
@@ -281,7 +283,10 @@ class FleetListener:
     """The asyncio adapter of `FleetRoutes`: `run()` hears the fleet; `peers()` and `planned()` for plans.
 
     `own_xy` gives this boat's position now (for the distances in the status); `max_payload_bytes`
-    bounds what a peer may send (longer is rejected as `too_large`, never parsed).
+    bounds what a peer may send (longer is rejected as `too_large`, never parsed). `own_keys`: this
+    boat's keys under the fleet prefix when it is not the daemon's own `zenoh.key_prefix` (the daemon
+    publishes `path` and `pose` there); the listener then declares the `alive` token there too and
+    publishes this boat's route (`own_route`) and pose (5 Hz, from `own_xy` in `frame`) under it.
     """
 
     def __init__(
@@ -295,6 +300,7 @@ class FleetListener:
         separation_m: float,
         own_xy: Callable[[], tuple[float, float] | None] = lambda: None,
         max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+        own_keys: VehicleKeys | None = None,
     ) -> None:
         self.bus = bus
         self.routes = routes
@@ -307,6 +313,8 @@ class FleetListener:
         self.changed = asyncio.Event()
         """Set whenever something was heard (tests wait on it; the daemon does not)."""
         self._asks: set[asyncio.Task[None]] = set()
+        self.own_keys = own_keys
+        self._own_path: bytes | None = None
 
     def peers(self) -> tuple[PeerRoute, ...]:
         """The boats the next plan is made around (on the loop: the book changes only here)."""
@@ -336,9 +344,20 @@ class FleetListener:
         self.status.fleet_rejected = dict(self.routes.rejected)
         self.status.fleet_peers_dropped = self.routes.dropped
 
+    def own_route(self, payload: bytes) -> None:
+        """This boat's new `path` payload, published under the fleet prefix too when that is another."""
+        if self.own_keys is not None:
+            self._own_path = payload
+            self.bus.put(self.own_keys.path, payload)
+
     async def run(self) -> None:
         """Until cancelled: hear the fleet's routes, poses and liveliness; refresh the status each second."""
+        if self.own_keys is not None:  # the others look for this boat under the fleet prefix
+            self.bus.serve(self.own_keys.path, lambda _: self._own_path)  # before the token: asked then
+            self.bus.declare_alive(self.own_keys.alive)
         async with asyncio.TaskGroup() as group:
+            if self.own_keys is not None:
+                group.create_task(self._own_pose(self.own_keys.pose), name="fleet own pose")
             group.create_task(self._hear("path", self.routes.route, keep_newest=False), name="fleet paths")
             group.create_task(self._hear("pose", self.routes.pose, keep_newest=True), name="fleet poses")
             group.create_task(self._alive(), name="fleet liveliness")
@@ -388,6 +407,17 @@ class FleetListener:
             elif self.routes.heard.get(vehicle) is None or self.routes.heard[vehicle].route is None:
                 self.routes.route(vehicle, message.payload, self.clock.now_s())  # a newer one may be in
         self.changed.set()
+
+    async def _own_pose(self, key: str) -> None:
+        while True:
+            xy = self.own_xy()
+            if xy is not None:
+                pose: dict[str, float] = {"t_s": self.clock.now_s(), "x_m": xy[0], "y_m": xy[1]}
+                if self.routes.frame is not None:
+                    lat, lon, _ = self.routes.frame.to_geodetic(xy[0], xy[1])
+                    pose |= {"lat_deg": lat, "lon_deg": lon}
+                self.bus.put_json(key, pose)
+            await asyncio.sleep(OWN_POSE_PERIOD_S)
 
     async def _status(self) -> None:
         while True:

@@ -13,6 +13,7 @@ made at once; the vehicle, zenoh, GCS, follower, worker and planner in `startup`
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from contextlib import AsyncExitStack
 from dataclasses import dataclass
@@ -134,6 +135,7 @@ class MissionRunner:
         )
         self.aggregator.recorder = self.outputs
         self.bus: ZenohBus | None = None
+        self.fleet: FleetListener | None = None
         self.recording = MissionRecorder(  # mission.mcap and the live view; entered first, closed last
             config,
             self.frame,
@@ -181,7 +183,7 @@ class MissionRunner:
             save_progress=lambda progress: asyncio.to_thread(self.store.save_progress, progress),
             figures=lambda: self._figures(report),
         )
-        fleet = self._fleet(bus, link)
+        fleet = self.fleet = self._fleet(bus, link)
         replanner = Replanner(
             planner,  # its own process: RRT* never holds this process's GIL
             follower,
@@ -252,6 +254,8 @@ class MissionRunner:
             return None
         origin = self.config.sitl if mission.vehicle == "sitl" else self.config.link
         frame = LocalFrame(origin.origin_lat_deg, origin.origin_lon_deg, origin.origin_alt_m)
+        prefix = fleet.prefix(self.config.zenoh.key_prefix)
+        keys = VehicleKeys(prefix, mission.vehicle_id)  # ours under the fleet prefix: maybe another
 
         def own_xy() -> tuple[float, float] | None:
             fix = link.last_fix
@@ -260,11 +264,12 @@ class MissionRunner:
         return FleetListener(
             bus,
             FleetRoutes(mission.vehicle_id, fleet.peer_timeout_s, frame),
-            fleet.prefix(self.config.zenoh.key_prefix),
+            prefix,
             self.clock,
             self.status,
             separation_m=fleet.separation_m,
             own_xy=own_xy,
+            own_keys=None if keys == self.keys else keys,
         )
 
     def _fleet_samples(self, bus: ZenohBus, ingest: Ingest, mapper: Mapper) -> FleetSamples | None:
@@ -328,6 +333,8 @@ class MissionRunner:
         }
         # x*: where this boat heads next, for the other boats of a fleet (fleet.count_goal).
         reporter.publish_path(whole.tolist(), {**info, "x_star": route.info.x_star})
+        if self.fleet is not None:  # under the fleet prefix too, when it is another
+            self.fleet.own_route(json.dumps(reporter.path, default=float).encode())
         self.recording.route(route, whole)
         self._event("replanned", f"{route.length_m:.0f} m")
         self.store.add_plan(self.time.now_s(), route.waypoints.tolist(), info)

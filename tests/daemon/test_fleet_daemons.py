@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
 import time
+from asyncio.subprocess import PIPE
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -19,9 +21,10 @@ from typing import Any
 import pytest
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
+from missiond.bus.client import client_options, fetch_map, write_map
 from missiond.bus.router import Router
 from missiond.ports import free_tcp_port
-from tests.daemon.support import daemon
+from tests.daemon.support import REPO_ROOT, daemon
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -71,6 +74,24 @@ class _Statuses:
         raise AssertionError(f"{vehicle}: not within {WAIT_S} s: {what}; last {last}")
 
 
+async def _cli(*args: str) -> str:
+    """`missiond ARGS` as an operator types it; its stdout (the test fails on a non-zero exit)."""
+    process = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "missiond", *args, stdout=PIPE, stderr=PIPE, cwd=REPO_ROOT
+    )
+    out, err = await asyncio.wait_for(process.communicate(), WAIT_S)
+    assert process.returncode == 0, err.decode(errors="replace")
+    return out.decode()
+
+
+def _fleet_map(router: str, out: Path) -> list[str]:
+    """`missiond map --fleet --vehicle usv2` in this process: written to `out`; the other boats drawn."""
+    options = client_options(ZenohOptions(listen=[]), router)
+    grid, path = fetch_map(options, "usv2", 30, "all", fleet=True)
+    write_map(grid, path, out)
+    return sorted(path["fleet"])
+
+
 def _planned_around(other: str) -> Callable[[dict[str, Any]], bool]:
     def holds(status: dict[str, Any]) -> bool:
         row = (status.get("fleet_peers") or {}).get(other) or {}
@@ -100,17 +121,28 @@ async def test_two_daemons_plan_around_each_other_and_a_paused_boat_leaves_the_o
                 assert json.loads(answer.payload) == {"command": "pause", "result": "accepted"}
                 held = await statuses.wait("usv1", "paused", lambda s: s["phase"] == "paused")
                 other = statuses.seen["usv2"][-1]
-                on = await statuses.wait(
-                    "usv2",
-                    "driving and replanning on",
-                    lambda s: (
-                        s["travelled_m"] > other["travelled_m"] + 30.0 and s["replans"] > other["replans"]
-                    ),
+
+                def driving_on(status: dict[str, Any]) -> bool:
+                    return bool(
+                        status["travelled_m"] > other["travelled_m"] + 30.0
+                        and status["replans"] > other["replans"]
+                    )
+
+                out = tmp_path / "fleet.png"
+                on, table, drawn = await asyncio.gather(  # the operator's tools while usv2 drives on
+                    statuses.wait("usv2", "driving and replanning on", driving_on),
+                    _cli("status", "--fleet", "--connect", router),
+                    asyncio.to_thread(_fleet_map, router, out),
                 )
                 assert on["phase"] == "mapping"
                 still = statuses.seen["usv1"][-1]
                 assert still["phase"] == "paused"
                 assert still["travelled_m"] < held["travelled_m"] + 5.0  # held where the pause found it
+                rows = {line.split()[0]: line.split() for line in table.splitlines()[1:] if line.strip()}
+                assert set(rows) == {"usv1", "usv2"}, table
+                assert rows["usv1"][1] == "paused", table
+                assert drawn == ["usv1"]  # usv2's map, with usv1's track and route on it
+                assert out.stat().st_size > 0
                 for vehicle in ("usv1", "usv2"):
                     least = statuses.seen[vehicle][-1]["fleet_min_route_separation_m"]
                     assert least is None or least >= SEPARATION_M - 0.5, (vehicle, least)

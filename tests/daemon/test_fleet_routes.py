@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from missiond.bus import ZenohBus, ZenohOptions
+from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.bus.router import Router
 from missiond.clock import LockstepClock
 from missiond.config import load_config
@@ -144,18 +144,21 @@ class _Listening:
 
 
 @contextlib.asynccontextmanager
-async def _listening(endpoint: str) -> AsyncIterator[_Listening]:
-    """usv1's `FleetListener` on its own client session, running until the block ends."""
-    clock, status = LockstepClock(), MissionStatus("usv1")
+async def _listening(
+    endpoint: str, vehicle: str = "usv1", own_keys: VehicleKeys | None = None
+) -> AsyncIterator[_Listening]:
+    """`vehicle`'s `FleetListener` (at 5, 5) on its own client session, running until the block ends."""
+    clock, status = LockstepClock(), MissionStatus(vehicle)
     async with _client(endpoint) as bus:
         listener = FleetListener(
             bus,
-            FleetRoutes("usv1", TIMEOUT_S, FRAME),
+            FleetRoutes(vehicle, TIMEOUT_S, FRAME),
             PREFIX,
             clock,
             status,
             separation_m=SEPARATION_M,
             own_xy=lambda: (5.0, 5.0),
+            own_keys=own_keys,
         )
         task = asyncio.create_task(listener.run())
         try:
@@ -184,11 +187,12 @@ class _UnknownBeyond:
 async def test_a_peers_route_is_heard_and_the_next_plan_keeps_clear_of_it(router: str) -> None:
     """usv2's route and pose cross the router; a boat under another prefix is not heard; bad ones counted."""
     async with _listening(router) as here, _client(router) as there:
+        there.declare_alive(f"{PREFIX}/usv2/alive")
+        await _seen_alive(here.listener, "usv2")  # the listener's subscriptions are declared by then
         there.declare_alive("other/usv9/alive")  # another fleet, on the same router
         there.put("other/usv9/path", _path([[40.0, 5.0], [40.0, 95.0]]))
         there.put("other/usv9/pose", _pose(40.0, 5.0))
         there.put(f"{PREFIX}/usv1/path", _path([[0.0, 0.0], [1.0, 1.0]]))  # our own id: not a peer
-        there.declare_alive(f"{PREFIX}/usv2/alive")
         there.put(f"{PREFIX}/usv2/path", b"{not json")
         there.put(f"{PREFIX}/usv2/path", _path(SOUTH_NORTH))
         there.put(f"{PREFIX}/usv2/pose", _pose(50.0, 20.0))
@@ -219,6 +223,20 @@ async def test_a_peers_route_is_heard_and_the_next_plan_keeps_clear_of_it(router
         )
 
 
+async def _seen_alive(listener: FleetListener, vehicle: str) -> None:
+    """Wait until `listener` has seen `vehicle`'s token (history: however late it subscribed).
+
+    Its `path` and `pose` subscriptions were declared before its liveliness one, on the same session,
+    so a message put after this reaches it.
+    """
+
+    def alive() -> bool:
+        boat = listener.routes.heard.get(vehicle)
+        return boat is not None and boat.alive
+
+    await eventually(f"{vehicle}'s token seen", alive, timeout_s=WAIT_S)
+
+
 def _at(listener: FleetListener, xy: tuple[float, float]) -> bool:
     peers = listener.peers()
     return len(peers) == 1 and peers[0].position == pytest.approx(xy)
@@ -230,6 +248,7 @@ async def test_a_peer_that_disappears_is_dropped_after_peer_timeout_s(router: st
     async with _listening(router) as here:
         async with _client(router) as there:
             there.declare_alive(f"{PREFIX}/usv2/alive")
+            await _seen_alive(here.listener, "usv2")
             there.put(f"{PREFIX}/usv2/path", _path(SOUTH_NORTH))
             await eventually("usv2 heard", lambda: len(here.listener.peers()) == 1, timeout_s=WAIT_S)
         lost = here.listener.routes.heard["usv2"]
@@ -252,6 +271,22 @@ async def test_the_route_of_a_boat_already_under_way_is_asked_for(router: str) -
             await eventually("usv2's route asked", lambda: len(here.listener.peers()) == 1, timeout_s=WAIT_S)
             [peer] = here.listener.peers()
             np.testing.assert_allclose(peer.waypoints, SOUTH_NORTH)
+
+
+@pytest.mark.network
+async def test_a_fleet_under_its_own_prefix_hears_the_boats_published_there(router: str) -> None:
+    """fleet.key_prefix other than zenoh's: the boat's token, pose and route are published under it too."""
+    async with (
+        _listening(router, "usv2") as there,
+        _listening(router, "usv1", own_keys=VehicleKeys(PREFIX, "usv1")) as here,
+    ):
+        here.listener.own_route(_path([[5.0, 5.0], [5.0, 95.0]]))
+        await eventually("usv1 heard by usv2", lambda: _at(there.listener, (5.0, 5.0)), timeout_s=WAIT_S)
+        [peer] = there.listener.peers()
+        assert peer.vehicle_id == "usv1"
+        np.testing.assert_allclose(peer.waypoints, [[5.0, 5.0], [5.0, 95.0]])
+        assert here.listener.peers() == ()  # usv2 publishes nothing of its own here: nothing heard
+        assert there.listener.routes.rejected == {}
 
 
 # -- the planner process ----------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import json
 import os
 import signal
@@ -107,6 +108,8 @@ class Fleet:
     steps: dict[str, Any] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
     """Steps that failed (a timeout, a boat gone), by name."""
+    loads: list[float] = field(default_factory=list)
+    """The 1-minute load average every 5 wall seconds of the run (the machine is shared)."""
     wall_s: float = 0.0
 
     def last_status(self, vehicle: str) -> dict[str, Any]:
@@ -243,7 +246,13 @@ def mapping(status: dict[str, Any]) -> bool:
 
 
 async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
-    """SIGKILL the second boat at `kill_at` of its mission, `--resume` it; watch the first meanwhile."""
+    """SIGKILL the second boat at `kill_at` of its mission, `--resume` it; watch the first meanwhile.
+
+    The second boat is down from the SIGKILL to its first status after it (the resumed daemon is up),
+    and mapping again at its first resumed status with a model. The first boat's statuses in between,
+    up to the end of its own mission (it may end by time meanwhile), must all be running, with its
+    accepted samples rising and no status gap longer than `STATUS_GAP_GOAL_S`.
+    """
     other, victim = fleet.boats
     at_s = kill_at * fleet.mission_s
     await wait_for(fleet, victim.vehicle_id, lambda s: s.get("mission_time_s", 0) >= at_s, START_TIMEOUT_S, 0)
@@ -251,24 +260,32 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
     killed = time.monotonic()
     await sigkill_daemon(victim)
     await start_boat(victim, fleet, resume=True)
+    up = await wait_for(fleet, victim.vehicle_id, lambda s: True, START_TIMEOUT_S, killed)
+    up_status = next(s for w, s in fleet.heard[victim.vehicle_id].statuses if w >= up)
     back = await wait_for(
         fleet, victim.vehicle_id, lambda s: bool(s.get("resumed")) and mapping(s), START_TIMEOUT_S, killed
     )
-    window = [s for wall, s in fleet.heard[other.vehicle_id].statuses if killed <= wall <= back]
-    walls = [killed, *(w for w, _ in fleet.heard[other.vehicle_id].statuses if killed <= w <= back), back]
+    statuses = fleet.heard[other.vehicle_id].statuses
+    ends = [w for w, s in statuses if s.get("phase") in RUNNING and w <= up]
+    until = min(up, ends[-1]) if ends else up  # the other boat's mission may end by time meanwhile
+    window = [(w, s) for w, s in statuses if killed <= w <= until]
+    walls = [killed, *(w for w, _ in window), until]
     fleet.steps["kill"] = {
         "victim": victim.vehicle_id,
         "other": other.vehicle_id,
         "mission_s_at_kill": before.get("mission_time_s"),
         "accepted_at_kill": before.get("samples_accepted"),
-        "down_wall_s": back - killed,
-        "other_phases": sorted({str(s.get("phase")) for s in window}),
-        "other_accepted": [s.get("samples_accepted") for s in window[:1] + window[-1:]],
-        "other_mission_s": [s.get("mission_time_s") for s in window[:1] + window[-1:]],
+        "down_wall_s": up - killed,
+        "mapping_again_wall_s": back - killed,
+        "resumed_at_mission_s": up_status.get("mission_time_s"),
+        "resumed_with_accepted": up_status.get("samples_accepted"),
+        "other_watched_wall_s": until - killed,
+        "other_phases": sorted({str(s.get("phase")) for _, s in window}),
+        "other_accepted": [s.get("samples_accepted") for _, s in window[:1] + window[-1:]],
+        "other_mission_s": [s.get("mission_time_s") for _, s in window[:1] + window[-1:]],
         "other_statuses": len(window),
         "other_largest_gap_s": float(np.max(np.diff(walls))),
         "children_left": victim.children_left,
-        "resumed_at_mission_s": fleet.last_status(victim.vehicle_id).get("mission_time_s"),
     }
     print(f"kill step: {json.dumps(fleet.steps['kill'])}", flush=True)
 
@@ -313,6 +330,7 @@ async def run(fleet: Fleet, *, kill_at: float | None, outage_s: float | None) ->
         await start_router(fleet)
         async with ZenohBus(ZenohOptions(mode="client", listen=[], connect=[fleet.endpoint])) as bus:
             listener = asyncio.create_task(listen(bus, fleet, prefix))
+            loads = asyncio.create_task(watch_load(fleet))
             await asyncio.sleep(1.0)  # the subscriptions reach the router before the first boat speaks
             for boat in fleet.boats:
                 await start_boat(boat, fleet)
@@ -328,12 +346,20 @@ async def run(fleet: Fleet, *, kill_at: float | None, outage_s: float | None) ->
                 code = await asyncio.wait_for(boat.process.wait(), fleet.mission_s + START_TIMEOUT_S)
                 boat.exit_codes.append(code)
             listener.cancel()
+            loads.cancel()
     finally:
         end_everything(fleet)
         for process in [fleet.router, *(b.process for b in fleet.boats)]:
             if process is not None:
                 await process.wait()
     fleet.wall_s = time.monotonic() - began
+
+
+async def watch_load(fleet: Fleet) -> None:
+    """The load average every 5 s, until cancelled."""
+    while True:
+        fleet.loads.append(os.getloadavg()[0])
+        await asyncio.sleep(5.0)
 
 
 async def step(fleet: Fleet, name: str, work: Coroutine[Any, Any, object]) -> None:
@@ -504,36 +530,51 @@ class Goal:
     text: str
 
 
-def separation(fleet: Fleet) -> tuple[float, int]:
-    """The closest any published plan came to the other boat (its pose, its route not yet driven); plans.
+def separation(fleet: Fleet) -> tuple[float, int, int]:
+    """(the closest a plan started clear came to the other boat, plans measured, plans started in its zone).
 
-    Each plan is taken as published (its wall time of arrival); the other boat is its newest pose then and
-    the rest of its newest route from the point nearest that pose.
+    The other boat is its position and the rest of its newest route from there, as the planner saw it
+    when it planned. The bench knows only when the plan arrived: each of the other boat's poses of the
+    `POSE_WINDOW_S` before is a candidate for what the planner saw, and the one the plan kept furthest
+    from is taken (at scaled:20 a boat moves 4 m between two poses). A plan that started within
+    `fleet.separation_m` of the other boat may not keep it (it only keeps from coming closer): counted apart.
     """
-    closest, plans = float("inf"), 0
-    for boat in fleet.boats:
-        for other in fleet.boats:
-            if other is boat:
+    wanted = fleet.boats[0].config.fleet.separation_m
+    closest, measured, in_zone = float("inf"), 0, 0
+    for boat, other in itertools.permutations(fleet.boats, 2):
+        for wall, waypoints in fleet.heard[boat.vehicle_id].paths:
+            gaps = _gaps(waypoints, fleet.heard[other.vehicle_id], wall)
+            if not gaps:
                 continue
-            for wall, waypoints in fleet.heard[boat.vehicle_id].paths:
-                gap = _gap(waypoints, fleet.heard[other.vehicle_id], wall)
-                if gap is not None:
-                    closest, plans = min(closest, gap), plans + 1
-    return closest, plans
+            start_m, gap_m = max(gaps, key=lambda g: g[1])
+            if start_m < wanted:
+                in_zone += 1
+                continue
+            closest, measured = min(closest, gap_m), measured + 1
+    return closest, measured, in_zone
 
 
-def _gap(waypoints: list[list[float]], other: Heard, wall: float) -> float | None:
-    poses = [(x, y) for w, x, y in other.poses if w <= wall and wall - w < 2.0]
-    if len(waypoints) < 2 or not poses:
-        return None
-    route, here = LineString(waypoints), Point(poses[-1])
-    gap = float(route.distance(here))
-    theirs = [wp for w, wp in other.paths if w <= wall]
-    if theirs and len(theirs[-1]) >= 2:
-        line = LineString(theirs[-1])
-        rest = substring(line, line.project(here), line.length)
-        gap = min(gap, float(route.distance(rest)))
-    return gap
+POSE_WINDOW_S = 1.0
+"""Wall seconds before a plan's arrival whose poses of the other boat may be what its planner saw."""
+
+
+def _gaps(waypoints: list[list[float]], other: Heard, wall: float) -> list[tuple[float, float]]:
+    """(start's distance, route's distance) to the other boat, for each of its candidate poses."""
+    if len(waypoints) < 2:
+        return []
+    route, start = LineString(waypoints), Point(waypoints[0])
+    theirs = [wp for w, wp in other.paths if w <= wall and len(wp) >= 2]
+    gaps = []
+    for _, x, y in (p for p in other.poses if wall - POSE_WINDOW_S <= p[0] <= wall):
+        here = Point(x, y)
+        near = [here]
+        if theirs:
+            line = LineString(theirs[-1])
+            near.append(substring(line, line.project(here), line.length))
+        gaps.append(
+            (min(float(start.distance(g)) for g in near), min(float(route.distance(g)) for g in near))
+        )
+    return gaps
 
 
 def goals_of(fleet: Fleet) -> tuple[list[str], list[Goal]]:
@@ -586,18 +627,43 @@ def map_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
 
 
 def separation_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
-    """Every plan kept `fleet.separation_m` from the other boat."""
-    closest, plans = separation(fleet)
+    """Every plan kept `fleet.separation_m` from the other boat: as the bench saw it, as each boat says."""
+    closest, plans, in_zone = separation(fleet)
     wanted = fleet.boats[0].config.fleet.separation_m
-    poses = [(w, x, y) for b in fleet.boats for w, x, y in fleet.heard[b.vehicle_id].poses]
+    poses = sum(len(fleet.heard[b.vehicle_id].poses) for b in fleet.boats)
     lines.append(
-        f"plans heard: {plans}; the closest a plan came to the other boat {closest:.1f} m"
-        f" (fleet.separation_m {wanted:g}); the boats' closest poses {closest_poses(fleet):.1f} m"
-        f" ({len(poses)} poses)"
+        f"plans heard that started clear of the other boat: {plans} ({in_zone} started within"
+        f" {wanted:g} m); the closest one came {closest:.1f} m (fleet.separation_m {wanted:g});"
+        f" the boats' closest poses {closest_poses(fleet):.1f} m ({poses} poses)"
     )
-    return [
-        Goal(plans > 0 and closest >= wanted, f"plans kept {wanted:g} m from the other boat: {closest:.1f} m")
+    goals = [
+        Goal(
+            plans > 0 and closest >= wanted,
+            f"plans kept {wanted:g} m from the other boat (the bench's view): {closest:.1f} m",
+        )
     ]
+    for boat in fleet.boats:
+        s = read_status(boat)
+        if "fleet_min_route_separation_m" not in s:
+            continue  # a daemon before fleet routes
+        own = s.get("fleet_min_route_separation_m")
+        lines.append(
+            f"{boat.vehicle_id}: fleet_plans_among_peers {s.get('fleet_plans_among_peers')},"
+            f" fleet_min_route_separation_m {own}, fleet_starts_in_zone {s.get('fleet_starts_in_zone')},"
+            f" fleet_peers_dropped {s.get('fleet_peers_dropped')}, fleet_rejected {s.get('fleet_rejected')}"
+        )
+        among = int(s.get("fleet_plans_among_peers") or 0)
+        goals.append(
+            Goal(
+                own is not None and own >= wanted and among > 0,
+                f"{boat.vehicle_id}'s plans among the other boat kept {wanted:g} m (its own figure): {own}",
+            )
+        )
+    return goals
+
+
+def _rounded(values: list[float | None]) -> list[int | None]:
+    return [None if v is None else round(v) for v in values]
 
 
 def closest_poses(fleet: Fleet) -> float:
@@ -625,10 +691,13 @@ def step_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
     kill = fleet.steps.get("kill")
     if kill is not None:
         lines.append(
-            f"SIGKILL of {kill['victim']} at mission {kill['mission_s_at_kill']:.0f} s, mapping again after"
-            f" {kill['down_wall_s']:.1f} wall s (resumed at {kill['resumed_at_mission_s']:.0f} s);"
-            f" {kill['other']} meanwhile: phases {kill['other_phases']}, accepted {kill['other_accepted']},"
-            f" mission {kill['other_mission_s']} s, largest status gap {kill['other_largest_gap_s']:.1f} s"
+            f"SIGKILL of {kill['victim']} at mission {kill['mission_s_at_kill']:.0f} s"
+            f" ({kill['accepted_at_kill']} accepted): up again after {kill['down_wall_s']:.1f} wall s"
+            f" (resumed at mission {kill['resumed_at_mission_s']:.0f} s, {kill['resumed_with_accepted']}"
+            f" accepted), mapping after {kill['mapping_again_wall_s']:.1f} s; {kill['other']} over"
+            f" {kill['other_watched_wall_s']:.1f} s of that: phases {kill['other_phases']}, accepted"
+            f" {kill['other_accepted']}, mission {_rounded(kill['other_mission_s'])} s, largest status"
+            f" gap {kill['other_largest_gap_s']:.1f} s"
         )
         accepted = [a for a in kill["other_accepted"] if a is not None]
         went_on = (
@@ -650,7 +719,7 @@ def step_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
                 continue
             lines.append(
                 f"router down {router['outage_wall_s']:.1f} wall s: {vid} heard {seen['heard_after_s']:.1f} s"
-                f" after its restart, mission {seen['mission_s']} s, accepted {seen['accepted']}"
+                f" after its restart, mission {_rounded(seen['mission_s'])} s, accepted {seen['accepted']}"
             )
             on = seen["phase"] in RUNNING and seen["accepted"][1] > (seen["accepted"][0] or 0)
             goals.append(Goal(on, f"{vid} went on through the router's restart and was heard again"))
@@ -699,7 +768,8 @@ end it reads each state dir (`status.json`, `mission.sqlite`, `map.npz`).
 
 ## Results (commit {commit}, `{" ".join(argv) or "defaults"}`, load average at the end {load})
 
-Mission {fleet.mission_s:.0f} s at `{fleet.clock}`, wall {fleet.wall_s:.0f} s.
+Mission {fleet.mission_s:.0f} s at `{fleet.clock}`, wall {fleet.wall_s:.0f} s, load average
+{min(fleet.loads, default=float("nan")):.1f}-{max(fleet.loads, default=float("nan")):.1f} during the run.
 
 ```text
 {body}
@@ -710,12 +780,27 @@ Mission {fleet.mission_s:.0f} s at `{fleet.clock}`, wall {fleet.wall_s:.0f} s.
     )
 
 
+def dump_heard(fleet: Fleet, path: Path) -> None:
+    """What the bench heard, for a look after the run: statuses (the main counters), plans, step figures."""
+    keep = ("phase", "mission_time_s", "samples_accepted", "samples_used", "gp_updates", "resumed")
+    heard = {
+        vid: {
+            "statuses": [[wall, {k: s.get(k) for k in keep}] for wall, s in h.statuses],
+            "paths": h.paths,
+            "samples": h.samples,
+            "poses": len(h.poses),
+        }
+        for vid, h in fleet.heard.items()
+    }
+    path.write_text(json.dumps({"steps": fleet.steps, "errors": fleet.errors, "heard": heard}))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the fleet, print the table and the goals, write the report; 1 when a goal fails."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("--mission-s", type=float, default=2400.0, help="mission time of each boat, s")
+    parser.add_argument("--mission-s", type=float, default=3600.0, help="mission time of each boat, s")
     parser.add_argument("--clock", default="scaled:20")
-    parser.add_argument("--kill-at", type=float, default=0.25, help="fraction of the mission: SIGKILL")
+    parser.add_argument("--kill-at", type=float, default=0.15, help="fraction of the mission: SIGKILL")
     parser.add_argument("--no-kill", action="store_true")
     parser.add_argument("--outage-s", type=float, default=5.0, help="wall seconds the router is down")
     parser.add_argument("--no-router-restart", action="store_true")
@@ -749,7 +834,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             tail = boat.log.read_text(errors="replace").splitlines()[-15:] if boat.log.exists() else []
             print(f"--- {boat.log}\n" + "\n".join(tail))
         return 1
+    dump_heard(fleet, tmp / "heard.json")
     lines, goals = goals_of(fleet)
+    lines.append(
+        f"wall {fleet.wall_s:.0f} s; load average {min(fleet.loads, default=float('nan')):.1f}"
+        f"-{max(fleet.loads, default=float('nan')):.1f} during the run"
+    )
     print("\n".join(lines))
     print("\nGoals:")
     for goal in goals:

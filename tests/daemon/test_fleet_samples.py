@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import rasterio
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.bus.keys import vehicle_of
@@ -386,7 +387,8 @@ def _subscribed(peer_bus: ZenohBus, key: str = f"{PREFIX}/usv2/samples") -> bool
 async def test_a_real_daemon_learns_a_peers_samples_once_and_says_whose_they_are(tmp_path: Path) -> None:
     """`missiond run` with `fleet.share = ["samples"]` and a fake peer: its 40 earlier samples by the
     history, 3 live ones and a duplicate; all 43 learned once by the daemon's own worker, in the state
-    database once, in `samples.csv` under `usv2`; the daemon's own history is contiguous from 1."""
+    database once, in `samples.csv` under `usv2` and in the map's metadata; the daemon's own history is
+    contiguous from 1."""
     state = tmp_path / "state"
     async with daemon(state, mission__duration_s=3000.0, fleet__share=["samples"]) as (run, bus):
         peer = FakePeer(bus, "usv2", chunk=16, prefix="missiond")
@@ -420,3 +422,7 @@ async def test_a_real_daemon_learns_a_peers_samples_once_and_says_whose_they_are
         whose = Counter(row["vehicle_id"] for row in csv.DictReader(stream))
     assert whose["usv2"] == 43
     assert set(whose) == {"usv1", "usv2"}
+    with rasterio.open(state / "map.tif") as dataset:
+        tags = dataset.tags()
+    assert tags["vehicles"] == "usv1,usv2"
+    assert "usv2=43" in tags["samples_used_by_vehicle"].split(",")

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import zenoh
 from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus
@@ -49,6 +50,8 @@ MAX_COORDINATE_M = 1.0e7
 MAX_PAYLOAD_BYTES = 512 * 1024
 """A peer's `path` or `pose` payload at most: a route of `MAX_ROUTE_POINTS` waypoints as JSON fits."""
 FRAME_TOLERANCE_M = 5.0
+ASK_TIMEOUT_S = 2.0
+"""Wall seconds a boat's `path` query waits for its reply (a boat without a route yet: none comes)."""
 OWN_POSE_PERIOD_S = 0.2
 """Wall seconds between two poses published under another fleet prefix (the reporter's 5 Hz)."""
 STATUS_PERIOD_S = 1.0
@@ -166,9 +169,13 @@ class _Heard:
 class FleetRoutes:
     """The other boats to plan around, from their `path`, `pose` and liveliness (see the module docstring)."""
 
-    def __init__(self, own_id: str, timeout_s: float, frame: LocalFrame | None = None) -> None:
+    def __init__(
+        self, own_id: str, timeout_s: float, frame: LocalFrame | None = None, max_peers: int = 16
+    ) -> None:
         self.own_id = own_id
         self.frame = frame
+        self.max_peers = max_peers
+        """Other boats kept at most (`fleet.max_peers`): a flood of ids is refused, `too_many_peers`."""
         self.book = PeerBook(timeout_s)
         self.heard: dict[str, _Heard] = {}
         self.rejected: Counter[str] = Counter()
@@ -177,8 +184,14 @@ class FleetRoutes:
         self._planned: set[str] = set()
         """The boats given to the book and not dropped since (to count the drops)."""
 
-    def _boat(self, vehicle_id: str) -> _Heard:
-        return self.heard.setdefault(vehicle_id, _Heard())
+    def _boat(self, vehicle_id: str) -> _Heard | None:
+        boat = self.heard.get(vehicle_id)
+        if boat is None:
+            if len(self.heard) >= self.max_peers:
+                self.rejected["too_many_peers"] += 1
+                return None
+            boat = self.heard[vehicle_id] = _Heard()
+        return boat
 
     def _reject(self, vehicle_id: str, exc: PeerPayloadError) -> None:
         self.rejected[exc.reason] += 1
@@ -192,6 +205,8 @@ class FleetRoutes:
             self._reject(vehicle_id, exc)
             return False
         boat = self._boat(vehicle_id)
+        if boat is None:
+            return False
         boat.route, boat.goal, boat.segment, boat.heard_s = waypoints, goal, 0, now_s
         self._offer(vehicle_id, boat, now_s)
         return True
@@ -204,18 +219,23 @@ class FleetRoutes:
             self._reject(vehicle_id, exc)
             return False
         boat = self._boat(vehicle_id)
+        if boat is None:
+            return False
         boat.position, boat.heard_s = position, now_s
         self._offer(vehicle_id, boat, now_s)
         return True
 
-    def liveliness(self, vehicle_id: str, alive: bool, now_s: float) -> None:
-        """`vehicle_id`'s token appeared (`alive`) or went away."""
+    def liveliness(self, vehicle_id: str, alive: bool, now_s: float) -> bool:
+        """`vehicle_id`'s token appeared (`alive`) or went away; False when past `max_peers`."""
         boat = self._boat(vehicle_id)
+        if boat is None:
+            return False
         boat.alive = alive
         if alive:
             self._offer(vehicle_id, boat, now_s)
         else:
             self.book.lost(vehicle_id, now_s)
+        return True
 
     def _offer(self, vehicle_id: str, boat: _Heard, now_s: float) -> None:
         """The newest route and pose to the book, unless the token is gone.
@@ -246,14 +266,14 @@ class FleetRoutes:
         return peers
 
     def report(self, now_s: float, own_xy: tuple[float, float] | None) -> dict[str, dict[str, Any]]:
-        """Per boat heard: mission time last heard, alive, in the plan, route to come and distance now (m)."""
+        """Per boat heard: seconds since last heard, alive, in the plan, route to come and distance (m)."""
         planned = {p.vehicle_id: p for p in self.current(now_s)}
         rows: dict[str, dict[str, Any]] = {}
         for vehicle_id in sorted(self.heard):
             boat, peer = self.heard[vehicle_id], planned.get(vehicle_id)
             to_come = peer.track if peer is not None else None
             rows[vehicle_id] = {
-                "last_heard_s": None if math.isnan(boat.heard_s) else round(boat.heard_s, 2),
+                "silent_s": None if math.isnan(boat.heard_s) else round(now_s - boat.heard_s, 2),
                 "alive": boat.alive,
                 "in_plan": peer is not None,
                 "route_to_come_m": None if to_come is None else round(_length_m(to_come), 1),
@@ -312,7 +332,9 @@ class FleetListener:
         self.max_payload_bytes = max_payload_bytes
         self.changed = asyncio.Event()
         """Set whenever something was heard (tests wait on it; the daemon does not)."""
-        self._asks: set[asyncio.Task[None]] = set()
+        self._asking: set[str] = set()
+        """Boats whose `path` is being asked (one query at a time a boat)."""
+        self._group: asyncio.TaskGroup | None = None
         self.own_keys = own_keys
         self._own_path: bytes | None = None
 
@@ -356,6 +378,7 @@ class FleetListener:
             self.bus.serve(self.own_keys.path, lambda _: self._own_path)  # before the token: asked then
             self.bus.declare_alive(self.own_keys.alive)
         async with asyncio.TaskGroup() as group:
+            self._group = group  # the asks for routes run in it: cancelled with the rest
             if self.own_keys is not None:
                 group.create_task(self._own_pose(self.own_keys.pose), name="fleet own pose")
             group.create_task(self._hear("path", self.routes.route, keep_newest=False), name="fleet paths")
@@ -391,16 +414,22 @@ class FleetListener:
             if vehicle is None or vehicle == self.routes.own_id:
                 continue
             logger.info("fleet: %s %s", vehicle, "is here" if alive else "is gone")
-            self.routes.liveliness(vehicle, alive, self.clock.now_s())
-            if alive:  # a boat that was here before us (or is back) has a route we have not heard
-                task = asyncio.get_running_loop().create_task(self._ask_route(vehicle))
-                self._asks.add(task)
-                task.add_done_callback(self._asks.discard)
+            kept = self.routes.liveliness(vehicle, alive, self.clock.now_s())
+            # A boat that was here before us (or is back) has a route we have not heard.
+            if kept and alive and vehicle not in self._asking and self._group is not None:
+                self._asking.add(vehicle)
+                self._group.create_task(self._ask_route(vehicle), name=f"fleet ask {vehicle}")
             self.changed.set()
 
     async def _ask_route(self, vehicle: str) -> None:
         """The route `vehicle` drives now, from its `path` queryable (it publishes only at its next plan)."""
-        replies = await self.bus.get(f"{self.prefix}/{vehicle}/path", timeout_s=2.0)
+        try:
+            replies = await self.bus.get(f"{self.prefix}/{vehicle}/path", timeout_s=ASK_TIMEOUT_S)
+        except (zenoh.ZError, RuntimeError) as exc:  # the session closing: its next route will come
+            logger.info("fleet: asking %s for its route failed (%s)", vehicle, exc)
+            replies = []
+        finally:
+            self._asking.discard(vehicle)
         for message in replies[:1]:
             if len(message.payload) > self.max_payload_bytes:
                 self.routes.rejected["too_large"] += 1

@@ -263,7 +263,7 @@ class MissionRunner:
 
         return FleetListener(
             bus,
-            FleetRoutes(mission.vehicle_id, fleet.peer_timeout_s, frame),
+            FleetRoutes(mission.vehicle_id, fleet.peer_timeout_s, frame, max_peers=fleet.max_peers),
             prefix,
             self.clock,
             self.status,

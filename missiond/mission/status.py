@@ -77,8 +77,8 @@ class MissionStatus:
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
     fleet_peers: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """With `fleet.share` "routes": each other boat heard (last heard, alive, in the plan, route to come
-    in metres, distance now in metres)."""
+    """With `fleet.share` "routes": each other boat heard (`silent_s` since its last route or pose,
+    `alive`, `in_plan`, `route_to_come_m`, `distance_m` from this boat now)."""
     fleet_plans_among_peers: int = 0
     """Plans made around at least one other boat."""
     fleet_min_route_separation_m: float = math.nan

@@ -102,6 +102,18 @@ def test_bad_payloads_are_rejected_with_a_reason_and_counted() -> None:
     assert parse_pose(_pose(10.0, 20.0), FRAME) == pytest.approx((10.0, 20.0))
 
 
+def test_a_flood_of_vehicle_ids_is_bounded_by_max_peers() -> None:
+    """Past `max_peers` boats, a new id is refused (`too_many_peers`); the boats kept are still heard."""
+    routes = FleetRoutes("usv1", TIMEOUT_S, max_peers=2)
+    assert all(routes.liveliness(f"usv{i}", True, 0.0) for i in (2, 3))
+    assert not routes.liveliness("usv4", True, 0.0)
+    assert not routes.route("usv5", _path(SOUTH_NORTH), 0.0)
+    assert routes.route("usv2", _path(SOUTH_NORTH), 0.0)
+    assert set(routes.heard) == {"usv2", "usv3"}
+    assert routes.rejected == {"too_many_peers": 2}
+    assert [p.vehicle_id for p in routes.current(0.0)] == ["usv2"]
+
+
 def test_a_lost_boat_stays_in_the_plan_until_the_timeout_and_a_late_pose_does_not_keep_it() -> None:
     """Lost at t: planned around until t + timeout, dropped then (counted); its token back brings it back."""
     routes = FleetRoutes("usv1", TIMEOUT_S)
@@ -204,6 +216,7 @@ async def test_a_peers_route_is_heard_and_the_next_plan_keeps_clear_of_it(router
         assert here.status.fleet_rejected == {"not_json": 1}
         row = here.status.fleet_peers["usv2"]
         assert row["alive"]
+        assert row["silent_s"] == 0.0  # the lockstep clock has not moved
         assert row["in_plan"]
         assert row["route_to_come_m"] == pytest.approx(75.0)
         assert row["distance_m"] == pytest.approx(math.dist((5.0, 5.0), (50.0, 20.0)), abs=0.1)

@@ -81,9 +81,12 @@ SAMPLES = _json(
         "y_m": "number",
         "value": "number",
         "source": "string",
+        "vehicle_id": "string",
+        "origin_id": "integer",
         "mission_time_s": "number",
     },
-    "every accepted sample, as it was accepted (ids increase; `t_s` is its source's clock)",
+    "every accepted sample, as it was accepted (ids increase; `t_s` is its source's clock; a fleet's"
+    " other boats' samples carry their `vehicle_id`, their id there and their UTC time)",
 )
 POSE_FIX = _foxglove("/pose/fix", LocationFix, "the boat on WGS84 (heading in radians from north)")
 POSE_LOCAL = _foxglove("/pose/local", PoseInFrame, "the boat in the local frame")

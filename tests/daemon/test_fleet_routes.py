@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
+from missiond.bus.client import format_fleet
 from missiond.bus.router import Router
 from missiond.clock import LockstepClock
 from missiond.config import load_config
@@ -131,6 +132,22 @@ def test_a_lost_boat_stays_in_the_plan_until_the_timeout_and_a_late_pose_does_no
     routes.liveliness("usv2", True, 20.0)
     routes.route("usv2", _path(SOUTH_NORTH), 20.0)
     assert [p.vehicle_id for p in routes.current(20.0)] == ["usv2"]
+
+
+def test_status_fleet_prints_one_row_a_boat() -> None:
+    """`missiond status --fleet`: a header, then each boat's row in vehicle order; unknown figures are '-'."""
+    usv2 = {"vehicle_id": "usv2", "phase": "mapping", "travelled_m": 120.4, "fleet_rejected": {"bad_pose": 2}}
+    usv1 = {
+        "vehicle_id": "usv1",
+        "phase": "paused",
+        "fleet_peers": {"usv2": {"in_plan": True}, "usv3": {"in_plan": False}},
+        "fleet_min_route_separation_m": 12.6,
+        "fleet_starts_in_zone": 1,
+    }
+    header, first, second = format_fleet([usv2, usv1]).splitlines()
+    assert header.split()[:2] == ["vehicle", "phase"]
+    assert first.split() == ["usv1", "paused", "-", "-", "-", "-", "-", "1", "13", "1", "0"]
+    assert second.split() == ["usv2", "mapping", "-", "-", "120", "-", "-", "0", "-", "-", "2"]
 
 
 # -- over zenoh -------------------------------------------------------------------------------------

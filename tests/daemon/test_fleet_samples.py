@@ -13,6 +13,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import rasterio
 
@@ -20,6 +21,7 @@ from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.bus.keys import vehicle_of
 from missiond.bus.router import Router
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
+from missiond.config import MissionConfig
 from missiond.config.fleet_options import FleetOptions
 from missiond.geo.samples_log import SampleLog
 from missiond.mission.fleet_samples import (
@@ -32,7 +34,9 @@ from missiond.mission.fleet_samples import (
     history_reply,
     peer_samples,
 )
+from missiond.mission.resume import open_record
 from missiond.mission.samples import Reading, Sample, SampleLedger, Validator, sample_payload
+from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
 from missiond.ports import free_tcp_port
 from tests.daemon.support import balanced, daemon, eventually
@@ -89,6 +93,46 @@ def test_a_pre_fleet_database_is_migrated_and_resumes_with_its_samples_as_this_b
     again = MissionStore.open(tmp_path, resume=True, vehicle_id="usv1")
     assert not again.migrated  # once is enough
     again.close()
+
+
+def test_a_resumed_fleet_ledger_numbers_its_own_samples_on_and_knows_whose_were_learned(
+    tmp_path: Path,
+) -> None:
+    """`--resume`: own ids go on after the last committed one (peers' rows between them change nothing),
+    and `used_by_vehicle` is the checkpoint's."""
+    store = MissionStore.open(tmp_path, resume=False, vehicle_id="usv1")
+    ledger = _ledger()
+    open_record(store, MissionConfig(), ledger, MissionStatus("usv1"), resume=False)
+    core = PeerSamples(ledger, "usv1", max_peers=4)
+    _own(ledger, 2)
+    core.offer("usv2", _body(1))
+    _own(ledger, 1, t0_s=10.0)
+    store.add_samples(ledger.take_unsaved())
+    store.checkpoint(1, [1, 2, 3], 3, _model_state())  # the first two own ones and the peer's
+    store.close()
+    reopened = MissionStore.open(tmp_path, resume=True, vehicle_id="usv1")
+    resumed = _ledger()
+    open_record(reopened, MissionConfig(), resumed, MissionStatus("usv1"), resume=True)
+    assert resumed.next_own_id == 4
+    assert resumed.next_sample_id == 5
+    assert resumed.used_by_vehicle == {"usv1": 2, "usv2": 1}
+    assert [(s.vehicle_id, s.origin) for s in resumed.take_unsaved() + _pending(resumed)] == [("usv1", 3)]
+    assert resumed.balanced()
+    reopened.close()
+
+
+def _pending(ledger: SampleLedger) -> list[Sample]:
+    batch = ledger.take_batch()
+    return list(batch.samples) if batch is not None else []
+
+
+def _model_state() -> bytes:
+    """A real posterior's bytes (a resume takes only a checkpoint that restores)."""
+    from missiond.gp import StreamingSGP, StreamingSGPOptions
+
+    gp = StreamingSGP(StreamingSGPOptions())
+    gp.update(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 1.0]]), np.array([0.5, 0.4, 0.6]))
+    return gp.state_bytes()
 
 
 def test_the_same_sample_of_a_vehicle_is_one_row_however_often_it_is_added(tmp_path: Path) -> None:

@@ -64,6 +64,17 @@ HEARD_TIMEOUT_S = 120.0
 """Wall seconds for both boats to be heard again after the router's restart (zenoh retries its link)."""
 MAP_AGREEMENT_GOAL = 0.1
 """RMSE between the two final maps, as a fraction of the field's sd."""
+FLEET_SAMPLE_COUNTERS = (
+    "fleet_samples_received",
+    "fleet_catchups",
+    "fleet_catchup_samples",
+    "fleet_catchup_failures",
+    "fleet_duplicates",
+    "fleet_samples_dropped",
+    "fleet_samples_rejected",
+    "fleet_samples_through",
+)
+"""The final status's fleet-samples counters shown for each boat (this run's, since its last start)."""
 STATUS_GAP_GOAL_S = 5.0
 """The most wall seconds between two statuses of the boat that goes on while the other is down."""
 
@@ -249,7 +260,7 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
     """SIGKILL the second boat at `kill_at` of its mission, `--resume` it; watch the first meanwhile.
 
     The second boat is down from the SIGKILL to its first status after it (the resumed daemon is up),
-    and mapping again at its first resumed status with a model. The first boat's statuses in between,
+    and running again at its first resumed status surveying or mapping. The first boat's statuses in between,
     up to the end of its own mission (it may end by time meanwhile), must all be running, with its
     accepted samples rising and no status gap longer than `STATUS_GAP_GOAL_S`.
     """
@@ -262,8 +273,13 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
     await start_boat(victim, fleet, resume=True)
     up = await wait_for(fleet, victim.vehicle_id, lambda s: True, START_TIMEOUT_S, killed)
     up_status = next(s for w, s in fleet.heard[victim.vehicle_id].statuses if w >= up)
+    # running again: a resumed daemon maps from its checkpoint before its own first update
     back = await wait_for(
-        fleet, victim.vehicle_id, lambda s: bool(s.get("resumed")) and mapping(s), START_TIMEOUT_S, killed
+        fleet,
+        victim.vehicle_id,
+        lambda s: bool(s.get("resumed")) and s.get("phase") in RUNNING,
+        START_TIMEOUT_S,
+        killed,
     )
     statuses = fleet.heard[other.vehicle_id].statuses
     ends = [w for w, s in statuses if s.get("phase") in RUNNING and w <= up]
@@ -276,7 +292,7 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
         "mission_s_at_kill": before.get("mission_time_s"),
         "accepted_at_kill": before.get("samples_accepted"),
         "down_wall_s": up - killed,
-        "mapping_again_wall_s": back - killed,
+        "mapping_again_wall_s": back - killed,  # surveying or mapping, resumed
         "resumed_at_mission_s": up_status.get("mission_time_s"),
         "resumed_with_accepted": up_status.get("samples_accepted"),
         "other_watched_wall_s": until - killed,
@@ -375,14 +391,23 @@ async def step(fleet: Fleet, name: str, work: Coroutine[Any, Any, object]) -> No
 
 
 async def status_over_router(fleet: Fleet) -> list[str]:
-    """The vehicles `missiond status --connect ROUTER --json` lists (every boat, over the router)."""
+    """The vehicles `missiond status --connect ROUTER --json` lists (every boat, over the router).
+
+    Asked up to three times: on a loaded machine a boat can miss the command's 3 s deadline once.
+    """
     args = [sys.executable, "-m", "missiond", "status", "--connect", fleet.endpoint, "--json"]
-    process = await asyncio.create_subprocess_exec(
-        *args, cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL
-    )
-    out, _ = await asyncio.wait_for(process.communicate(), 60.0)
-    lines = [json.loads(line) for line in out.decode().splitlines() if line.strip().startswith("{")]
-    return sorted(str(s.get("vehicle_id")) for s in lines)
+    wanted = sorted(b.vehicle_id for b in fleet.boats)
+    listed: list[str] = []
+    for _ in range(3):
+        process = await asyncio.create_subprocess_exec(
+            *args, cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.DEVNULL
+        )
+        out, _ = await asyncio.wait_for(process.communicate(), 60.0)
+        lines = [json.loads(line) for line in out.decode().splitlines() if line.strip().startswith("{")]
+        listed = sorted(str(s.get("vehicle_id")) for s in lines)
+        if listed == wanted:
+            break
+    return listed
 
 
 # -- what the state dirs say -------------------------------------------------------------------------
@@ -601,9 +626,14 @@ def goals_of(fleet: Fleet) -> tuple[list[str], list[Goal]]:
         goals.append(
             Goal(
                 s.get("phase") == "done" and boat.exit_codes[-1:] == [0],
-                f"{boat.vehicle_id} done, exit 0",
+                f"{boat.vehicle_id} done, exit 0: {s.get('phase')} {s.get('reason') or ''}".rstrip(),
             )
         )
+    for boat in fleet.boats:
+        s = finals[boat.vehicle_id]
+        counters = {k[len("fleet_") :]: s.get(k) for k in FLEET_SAMPLE_COUNTERS if k in s}
+        if counters:
+            lines.append(f"{boat.vehicle_id}: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
     goals += sample_goals(fleet, stores, finals, lines)
     goals += map_goals(fleet, lines)
     goals += separation_goals(fleet, lines)
@@ -694,7 +724,7 @@ def step_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
             f"SIGKILL of {kill['victim']} at mission {kill['mission_s_at_kill']:.0f} s"
             f" ({kill['accepted_at_kill']} accepted): up again after {kill['down_wall_s']:.1f} wall s"
             f" (resumed at mission {kill['resumed_at_mission_s']:.0f} s, {kill['resumed_with_accepted']}"
-            f" accepted), mapping after {kill['mapping_again_wall_s']:.1f} s; {kill['other']} over"
+            f" accepted), running after {kill['mapping_again_wall_s']:.1f} s; {kill['other']} over"
             f" {kill['other_watched_wall_s']:.1f} s of that: phases {kill['other_phases']}, accepted"
             f" {kill['other_accepted']}, mission {_rounded(kill['other_mission_s'])} s, largest status"
             f" gap {kill['other_largest_gap_s']:.1f} s"

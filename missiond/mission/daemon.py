@@ -196,6 +196,11 @@ class Daemon:
             if name in tasks:
                 tasks[name].cancel()
                 await asyncio.gather(tasks[name], return_exceptions=True)
+        if parts.fleet_samples is not None:  # what the other boats committed and we may have missed
+            catchup_s = self.wiring.config.fleet.catchup_timeout_s
+            await parts.fleet_samples.final_catch_up(
+                min(catchup_s, 2.0) if outcome == "signal" else catchup_s
+            )
         mission = self.wiring.config.mission
         if outcome == "signal":
             left_s = STOP_BUDGET_S - (time.monotonic() - began) - 2.0

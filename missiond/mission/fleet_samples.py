@@ -34,6 +34,7 @@ waits on the network.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -431,6 +432,19 @@ class FleetSamples:
             else:
                 self._retry_at[vehicle_id] = time.monotonic() + self.options.catchup_retry_s
                 self.want(vehicle_id)
+
+    async def final_catch_up(self, timeout_s: float) -> int:
+        """At the mission's end: one last ask of every boat alive, within `timeout_s`; samples taken.
+
+        A boat that ended before this one may have had its last samples lost in transit, with no gap
+        to show it and the next periodic ask too late: this boat learns them with its final update.
+        """
+        before = self.core.counters.catchup_samples
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                for vehicle_id in sorted(self.alive):
+                    await self.catch_up(vehicle_id)
+        return self.core.counters.catchup_samples - before
 
     async def catch_up(self, vehicle_id: str) -> bool:
         """Everything `vehicle_id` has committed after what this boat has seen; False if it failed."""

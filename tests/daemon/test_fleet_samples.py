@@ -373,7 +373,8 @@ async def test_a_late_boat_catches_up_learns_each_sample_once_and_hears_no_outsi
 
 @pytest.mark.network
 async def test_the_last_samples_lost_are_found_by_the_periodic_catch_up(tmp_path: Path) -> None:
-    """Samples lost at the end of a peer's stream leave no gap; the periodic ask finds them."""
+    """Samples lost at the end of a peer's stream leave no gap; the periodic ask finds them, and so
+    does the final one at the boat's end."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     async with _boat(tmp_path, endpoint, period_s=0.2) as fleet:
         async with ZenohBus(ZenohOptions(listen=[], connect=[endpoint], key_prefix=PREFIX)) as peer_bus:
@@ -382,6 +383,8 @@ async def test_the_last_samples_lost_are_found_by_the_periodic_catch_up(tmp_path
             await eventually("the peer is alive", lambda: "usv2" in fleet.alive, 30.0)
             peer.commit(4, publish=False)  # never heard live, and nothing after them
             await eventually("found", lambda: fleet.core.through("usv2") == 4, 30.0)
+            peer.commit(2, publish=False)  # lost again, just before the boat's end
+            assert await fleet.final_catch_up(30.0) == 2
         await eventually("the peer is gone", lambda: "usv2" not in fleet.alive, 30.0)
     assert not fleet.core.has_gap("usv2")
 

@@ -13,15 +13,16 @@ catch-up that overlaps the live stream never takes a sample twice (`fleet_duplic
 unique index on the identity is the second guard.
 
 Catch-up asks a peer for its history after `through`: when the peer's liveliness token appears (at
-start, a late join or a resume: the tokens already there; after a router restart: the tokens again)
-when a live sample leaves a gap (a dropped or lost message), and every `fleet.catchup_period_s` from
-each boat alive (a boat's last samples lost leave no gap to see). The replies are chunked: the client
+start, a late join or a resume: the tokens already there; after a router restart: the tokens again),
+when a live sample leaves a gap (a dropped or lost message), every `fleet.catchup_period_s` from each
+boat alive (a boat's last samples lost leave no gap to see), and once more at the daemon's end
+(`final_catch_up`, bounded). The replies are chunked: the client
 asks again from the last id while the peer says there is more. The history is the peer's word on what
 exists: once a catch-up ends, `through` moves to the peer's last id, so a hole there (ids it never
 committed) is not asked for again and again.
 
 A payload that is not a sample, or a sample this boat refuses (outside its workspace, a value out of
-range), is counted by reason in `fleet_rejected` and marked seen (it is not asked for again); neither
+range), is counted by reason in `fleet_samples_rejected` and marked seen (it is not asked for again); neither
 enters the ledger, whose identity `received == used + rejected + pending` counts the peer samples it
 takes and nothing else of the fleet's (see `missiond.mission.samples`).
 

@@ -432,6 +432,7 @@ def _subscribed(peer_bus: ZenohBus, key: str = f"{PREFIX}/usv2/samples") -> bool
 
 @pytest.mark.network
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 async def test_a_real_daemon_learns_a_peers_samples_once_and_says_whose_they_are(tmp_path: Path) -> None:
     """`missiond run` with `fleet.share = ["samples"]` and a fake peer: its 40 earlier samples by the
     history, 3 live ones and a duplicate; all 43 learned once by the daemon's own worker, in the state

@@ -174,7 +174,13 @@ class FleetEpisode:
     """K boats on one clock and one map; `await FleetEpisode(...).run()` returns the run's record."""
 
     def __init__(
-        self, config: MissionConfig, spec: FleetSpec, world: World, options: EpisodeOptions, spacing_m: float
+        self,
+        config: MissionConfig,
+        spec: FleetSpec,
+        world: World,
+        options: EpisodeOptions,
+        spacing_m: float,
+        split_survey: bool = False,
     ) -> None:
         if spec.planner in STOP_AND_GO:
             raise ValueError(f"{spec.planner} stops to plan; a fleet flies continuous planners only")
@@ -182,10 +188,12 @@ class FleetEpisode:
         self.world = world
         self.options = options
         share = 1.0 / spec.boats if spec.mode == "split" else 1.0
+        survey_share = share if split_survey else 1.0  # the same total survey, or one each
         mission = dataclasses.replace(
             config.mission,
             duration_s=config.mission.duration_s * share,
             budget_m=config.mission.budget_m * share,
+            initial_survey_s=config.mission.initial_survey_s * survey_share,
         )
         self.config = dataclasses.replace(config, mission=mission)
         self.duration_s = mission.duration_s
@@ -202,9 +210,10 @@ class FleetEpisode:
         sitl = dataclasses.replace(sitl, start_x_m=float(start[0]), start_y_m=float(start[1]))
         config = dataclasses.replace(c, sitl=sitl)
         episode = Episode(config, self.spec.boat_spec(k), self.world, self.options, None)
-        planner = FleetPlanner(episode.planner, c.fleet.coordination())  # type: ignore[arg-type]
+        name = f"boat{k}"
+        planner = FleetPlanner(episode.planner, c.fleet.coordination(), name)  # type: ignore[arg-type]
         episode.planner = planner
-        return Boat(f"boat{k}", episode, planner)
+        return Boat(name, episode, planner)
 
     # -- the mission --------------------------------------------------------------------------------
 
@@ -367,6 +376,7 @@ class FleetEpisode:
             "seed": spec.seed,
             "mission_s": self.duration_s,
             "budget_m_each": self.config.mission.budget_m,
+            "initial_survey_s_each": self.config.mission.initial_survey_s,
             "rmse": final[1],
             "mean_entropy": final[2],
             "anytime_rmse": _anytime(rec.curve, self.duration_s),
@@ -384,6 +394,7 @@ class FleetEpisode:
             "closest_route_m": closest_route if math.isfinite(closest_route) else None,
             "closest_boats_m": rec.closest_boats_m if math.isfinite(rec.closest_boats_m) else None,
             "starts_in_zone": sum(b.planner.starts_in_zone for b in self.boats),
+            "regions_each": [b.planner.region for b in self.boats],
             "wall_s": wall_s,
             "cpu_s": cpu_s,
             "curve": {
@@ -416,6 +427,7 @@ class FleetJob:
     overrides: tuple[str, ...]
     out_dir: str
     spacing_m: float | None = None
+    split_survey: bool = False
     episode: EpisodeOptions = field(default_factory=EpisodeOptions)
 
     def bench_job(self) -> Any:
@@ -436,7 +448,7 @@ def run_one(job: FleetJob, spec: FleetSpec) -> dict[str, Any]:
     bench = job.bench_job()
     config = bench.config()
     spacing_m = job.spacing_m if job.spacing_m is not None else 2.0 * config.fleet.separation_m
-    episode = FleetEpisode(config, spec, world_of(bench), job.episode, spacing_m)
+    episode = FleetEpisode(config, spec, world_of(bench), job.episode, spacing_m, job.split_survey)
     record = asyncio.run(episode.run())
     out = Path(job.out_dir)
     (out / "maps").mkdir(parents=True, exist_ok=True)

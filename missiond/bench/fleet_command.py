@@ -33,6 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="boat k starts k x this east (default 2 x separation)",
     )
+    parser.add_argument(
+        "--fleet-split-survey",
+        action="store_true",
+        help="with the budget split, each boat also surveys 1/K of mission.initial_survey_s",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     overrides = (*(QUICK_OVERRIDES if args.quick else ()), *args.overrides)
     out_dir = args.out or Path("runs") / f"fleet-{args.config.stem}"
-    job = FleetJob(str(args.config), tuple(overrides), str(out_dir), args.fleet_spacing_m)
+    job = FleetJob(
+        str(args.config), tuple(overrides), str(out_dir), args.fleet_spacing_m, args.fleet_split_survey
+    )
     config = job.bench_job().config()  # a bad key or value stops here, with exit 2
     preflight(config)
     planner = config.planner.kind

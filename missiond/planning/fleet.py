@@ -19,6 +19,13 @@ their routes they have not driven yet (`PeerRoute`), changes two things of each 
   already inside such a zone (the other boat's survey, planned alone, crossed our route's end) keeps
   from that boat at least 0.9 of its distance now, so the plan never brings the boats closer; it is
   counted (`starts_in_zone`).
+- **The region** (`outside_region_variance` < 1): the free water is split into as many regions of equal
+  area as there are boats (`equal_area_partition`, a power diagram; it depends on the workspace and
+  the fleet's size only, so every boat computes the same one), the i-th boat by vehicle id takes the
+  i-th region along the longer side, and outside its own region a boat counts only that share of the
+  variance (`OwnRegion`). The discount scales the variance, so it relaxes by itself: once the own
+  region is known better than the share of the rest, the rest is worth a visit. A boat dropped from
+  the plan (`PeerBook`) leaves a smaller fleet, split again.
 
 The kernel of the pseudo-inputs is the map's: its `hyperparameters` (lengthscale, outputscale, noise)
 and `kernel` name are read by attribute, as `learned_noise_var` does, so planning does not import the GP
@@ -33,6 +40,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -80,6 +88,13 @@ class CoordinationOptions(Options):
     )
     prior_lengthscale_m: float = option(
         10.0, 0.0, 100000.0, open_low=True, doc="lengthscale of the routes' samples before the map has one"
+    )
+    outside_region_variance: float = option(
+        1.0,
+        0.0,
+        1.0,
+        doc="share of the map's variance a boat counts outside its own region of the fleet's equal-area "
+        "partition (1: no partition)",
     )
 
 
@@ -190,6 +205,151 @@ class RoutesToCome:
         return _as_float_array(mean).reshape(-1), 1.0 / np.maximum(precision, 1.0 / var_map)
 
 
+PARTITION_CELLS = 4000
+"""Free-water cells the partition is computed on (about; the cell is sized from the free area)."""
+
+PARTITION_TOLERANCE = 0.02
+"""The regions' areas are balanced to within this share of an equal share."""
+
+
+@dataclass(frozen=True)
+class RegionPartition:
+    """The free water split into `k` regions of about equal area: a power diagram of `centres_m`.
+
+    A point belongs to the region i minimising |x - c_i|^2 - w_i (`weights_m2`): a Voronoi diagram whose
+    weights were tuned until every region holds the same share of the free cells (capacity-constrained
+    Lloyd iterations, as in Balzer et al. 2009). Compact regions, each boat's own to explore first.
+    """
+
+    centres_m: FloatArray
+    weights_m2: FloatArray
+    axis: int = 0
+    """The workspace's longer side (0: x, 1: y), along which `in_order` sorts the regions."""
+
+    @property
+    def k(self) -> int:
+        """The number of regions."""
+        return int(self.centres_m.shape[0])
+
+    def region_of(self, xs: FloatArray) -> NDArray[np.intp]:
+        """The region index of each point (n, 2), obstacles or not."""
+        pts = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+        d2 = ((pts[:, None, :] - self.centres_m[None, :, :]) ** 2).sum(axis=2)
+        labels: NDArray[np.intp] = np.argmin(d2 - self.weights_m2[None, :], axis=1)
+        return labels
+
+    def in_order(self) -> list[int]:
+        """The regions sorted by their centres along the longer side (then the other): the i-th boat's."""
+        c = self.centres_m
+        return [int(i) for i in np.lexsort((c[:, 1 - self.axis], c[:, self.axis]))]
+
+    def assign(self, positions: Sequence[tuple[float, float]]) -> list[int]:
+        """A region for each boat, all distinct, the least total distance from boats to region centres."""
+        import scipy.optimize
+
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        cost = np.linalg.norm(pos[:, None, :] - self.centres_m[None, :, :], axis=2)
+        rows, cols = scipy.optimize.linear_sum_assignment(cost)
+        regions = [0] * pos.shape[0]
+        for row, col in zip(rows, cols, strict=True):
+            regions[int(row)] = int(col)
+        return regions
+
+
+def free_cells(workspace: Workspace, cells: int = PARTITION_CELLS) -> FloatArray:
+    """The centres of a regular grid's free cells, about `cells` of them over the free water."""
+    x0, y0, width, height = workspace.bounds_m
+    cell_m = math.sqrt(max(workspace.free_area_m2, 1e-9) / cells)
+    xs = x0 + (np.arange(max(1, math.ceil(width / cell_m))) + 0.5) * cell_m
+    ys = y0 + (np.arange(max(1, math.ceil(height / cell_m))) + 0.5) * cell_m
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    free: FloatArray = pts[workspace.points_free(pts)]
+    return free
+
+
+def equal_area_partition(workspace: Workspace, k: int, rounds: int = 40) -> RegionPartition:
+    """`k` regions of the free water of about equal area (see `RegionPartition`); deterministic.
+
+    Starts from `k` equal strips along the longer side; each round balances the weights (gradient
+    steps on the semi-discrete transport dual: a region short of cells grows) and moves each centre to
+    its region's centroid.
+    """
+    pts = free_cells(workspace)
+    if pts.shape[0] < k:
+        raise PlanningError(f"too little free water to split between {k} boats")
+    _, _, width, height = workspace.bounds_m
+    axis = 0 if width >= height else 1
+    order = np.argsort(pts[:, axis], kind="stable")
+    centres = np.array([pts[group].mean(axis=0) for group in np.array_split(order, k)])
+    weights = np.zeros(k)
+    target = pts.shape[0] / k
+    step_m2 = 0.5 * workspace.free_area_m2 / k
+    for _ in range(rounds):
+        partition = RegionPartition(centres, weights, axis)
+        for _ in range(50):
+            counts = np.bincount(partition.region_of(pts), minlength=k)
+            short = (target - counts) / target
+            if np.max(np.abs(short)) <= PARTITION_TOLERANCE:
+                break
+            weights = weights + step_m2 * short
+            partition = RegionPartition(centres, weights, axis)
+        labels = partition.region_of(pts)
+        moved = np.array(
+            [pts[labels == i].mean(axis=0) if np.any(labels == i) else centres[i] for i in range(k)]
+        )
+        done = float(np.max(np.linalg.norm(moved - centres, axis=1))) < 1e-3 * math.sqrt(step_m2)
+        centres = moved
+        if done:
+            break
+    return _balanced(RegionPartition(centres, weights, axis), pts, target, step_m2)
+
+
+def _balanced(partition: RegionPartition, pts: FloatArray, target: float, step_m2: float) -> RegionPartition:
+    """The weights balanced once more for the final centres (the last move shifted the areas)."""
+    weights = partition.weights_m2
+    for _ in range(200):
+        counts = np.bincount(partition.region_of(pts), minlength=partition.k)
+        short = (target - counts) / target
+        if np.max(np.abs(short)) <= PARTITION_TOLERANCE:
+            break
+        weights = weights + 0.5 * step_m2 * short
+        partition = dataclasses.replace(partition, weights_m2=weights)
+    return partition
+
+
+class OwnRegion:
+    """A belief that counts only `outside_share` of the map's variance outside the boat's own region.
+
+    Boats of a fleet each explore their own region first: elsewhere the variance is discounted as if
+    another boat were about to measure it. The discount scales the variance, so once a boat's region is
+    better known than `outside_share` of the rest, the others' regions are worth a visit again.
+    """
+
+    def __init__(self, belief: Belief, partition: RegionPartition, region: int, outside_share: float) -> None:
+        self.belief = belief
+        self.partition = partition
+        self.region = region
+        self.outside_share = float(outside_share)
+
+    @property
+    def hyperparameters(self) -> Any:
+        """The map's hyperparameters (the RIG-tree reads the learned noise from them)."""
+        return getattr(self.belief, "hyperparameters", None)
+
+    @property
+    def kernel(self) -> Any:
+        """The map's kernel name (`RoutesToCome` reads it)."""
+        return getattr(self.belief, "kernel", "rbf")
+
+    def predict(self, xs: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The map's mean; its variance, times `outside_share` outside the own region."""
+        points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+        mean, var = self.belief.predict(points)
+        share = np.where(self.partition.region_of(points) == self.region, 1.0, self.outside_share)
+        return _as_float_array(mean).reshape(-1), _as_float_array(var).reshape(-1) * share
+
+
 class _WorkspacePlanner(Protocol):
     """A planner that plans in its `workspace` attribute (every planner of this package)."""
 
@@ -207,13 +367,23 @@ class FleetPlanner:
     (none: exactly `inner`'s plan); `plan_among(peers, ...)` sets them and plans.
     """
 
-    def __init__(self, inner: _WorkspacePlanner, options: CoordinationOptions | None = None) -> None:
+    def __init__(
+        self, inner: _WorkspacePlanner, options: CoordinationOptions | None = None, vehicle_id: str = ""
+    ) -> None:
         self.inner = inner
+        self.vehicle_id = vehicle_id
+        """This boat's id: with the peers' ids it orders the boats onto the partition's regions."""
         self.workspace = inner.workspace
         self.options = options or CoordinationOptions()
         self.peers: tuple[PeerRoute, ...] = ()
         self.starts_in_zone = 0
         """Plans whose start lay within `separation_m` of a peer (a disc was cut out to leave)."""
+        self.partition: RegionPartition | None = None
+        """The fleet's equal-area regions (with `outside_region_variance` < 1 and peers to plan among)."""
+        self.region: int | None = None
+        """This boat's region of `partition`."""
+        self._fleet: frozenset[str] = frozenset()
+        self._partitions: dict[int, RegionPartition] = {}
 
     def reset(self) -> None:
         """Reset the inner planner (the peers are kept: they are the world, not the planner's state)."""
@@ -241,12 +411,39 @@ class FleetPlanner:
         )
         if inputs.shape[0] > MAX_PSEUDO_INPUTS:  # widen the spacing evenly rather than drop a route
             inputs = inputs[np.linspace(0, inputs.shape[0] - 1, MAX_PSEUDO_INPUTS).astype(int)]
-        counted = RoutesToCome(belief, inputs, self.options)
+        counted: Belief = RoutesToCome(belief, inputs, self.options)
+        if self.options.outside_region_variance < 1.0:
+            partition, region = self._update_region(root)
+            counted = OwnRegion(counted, partition, region, self.options.outside_region_variance)
         self.inner.workspace = workspace
         try:
             return self.inner.plan(root, counted, budget_m)
         finally:
             self.inner.workspace = self.workspace
+
+    def _update_region(self, root: FloatArray) -> tuple[RegionPartition, int]:
+        """This boat's region, chosen again whenever the fleet's boats change (one joined or was dropped).
+
+        The partition depends on the workspace and the number of boats only, so every boat computes the
+        same one. With a `vehicle_id` the i-th boat by id takes the i-th region along the longer side:
+        every boat agrees, whenever it plans. Without one, the boats' positions now are assigned to the
+        nearest regions (measured: boats planning a few seconds apart then chose the same region once).
+        """
+        fleet = frozenset(p.vehicle_id for p in self.peers)
+        if fleet == self._fleet and self.partition is not None and self.region is not None:
+            return self.partition, self.region
+        k = len(self.peers) + 1
+        if k not in self._partitions:
+            self._partitions[k] = equal_area_partition(self.workspace, k)
+        self.partition, self._fleet = self._partitions[k], fleet
+        if self.vehicle_id:
+            ids = sorted({self.vehicle_id, *fleet})
+            self.region = self.partition.in_order()[ids.index(self.vehicle_id)]
+        else:
+            positions = [(float(root[0]), float(root[1]))] + [p.position for p in self.peers]
+            self.region = self.partition.assign(positions)[0]
+        logger.info("fleet of %d: this boat explores region %d first", k, self.region)
+        return self.partition, self.region
 
     def _workspace_around(self, root: FloatArray) -> Workspace:
         """The workspace less every peer's zone; a start already too close only may not come closer."""

@@ -12,9 +12,12 @@ from missiond.planning import InformativeRRTStar, RRTStarOptions, Workspace
 from missiond.planning.fleet import (
     CoordinationOptions,
     FleetPlanner,
+    OwnRegion,
     PeerBook,
     PeerRoute,
     RoutesToCome,
+    equal_area_partition,
+    free_cells,
     min_separation_m,
 )
 from tests.planning.beliefs import BumpBelief, ConstantBelief
@@ -114,3 +117,86 @@ def test_a_lost_boat_leaves_the_plan_after_the_timeout() -> None:
     assert [p.vehicle_id for p in book.current(15.0)] == ["usv3"]
     book.heard(WEST, 20.0)
     assert [p.vehicle_id for p in book.current(20.0)] == ["usv2", "usv3"]
+
+
+_OBSTACLES = [
+    [[20.0, 20.0], [40.0, 20.0], [40.0, 45.0]],
+    [[60.0, 55.0], [80.0, 55.0], [80.0, 75.0], [60.0, 75.0]],
+]
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_a_partition_covers_the_free_water_in_equal_areas(k: int) -> None:
+    """Every free cell belongs to one of k regions, each within 3 % of a k-th of the free water."""
+    ws = Workspace(bounds_m=(0, 0, 100, 60), obstacles=_OBSTACLES, clearance_m=1.5)
+    partition = equal_area_partition(ws, k)
+    cells = free_cells(ws)
+    labels = partition.region_of(cells)
+    assert set(labels.tolist()) == set(range(k))
+    counts = np.bincount(labels, minlength=k)
+    assert counts.sum() == cells.shape[0]
+    np.testing.assert_allclose(counts / cells.shape[0], 1.0 / k, rtol=0.03)
+    assert equal_area_partition(ws, k).centres_m.tolist() == partition.centres_m.tolist()  # deterministic
+
+
+def test_boats_get_distinct_regions_nearest_them() -> None:
+    """Two boats, one in the west and one in the east, each get the region on their side."""
+    ws = Workspace(bounds_m=(0, 0, 100, 60), clearance_m=1.0)
+    partition = equal_area_partition(ws, 2)
+    west, east = partition.assign([(10.0, 30.0), (90.0, 30.0)])
+    assert west != east
+    assert partition.region_of(np.array([[10.0, 30.0]]))[0] == west
+    assert partition.region_of(np.array([[90.0, 30.0]]))[0] == east
+
+
+def test_own_region_discounts_the_variance_outside_it_only() -> None:
+    """Inside the boat's region the variance is the map's; outside it is `outside_share` of it."""
+    ws = Workspace(bounds_m=(0, 0, 100, 100), clearance_m=1.0)
+    partition = equal_area_partition(ws, 2)
+    mine = partition.assign([(5.0, 50.0), (95.0, 50.0)])[0]
+    belief = OwnRegion(_KnownBelief(), partition, mine, 0.1)
+    _, var = belief.predict(np.array([[10.0, 50.0], [90.0, 50.0]]))
+    np.testing.assert_allclose(var, [1.0, 0.1])
+    assert belief.hyperparameters is _KnownBelief.hyperparameters
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_with_a_partition_the_route_stays_in_the_own_region(seed: int) -> None:
+    """Two boats side by side in the south: with the partition, x* lies in the boat's own half."""
+    options = CoordinationOptions(separation_m=5.0, outside_region_variance=0.1)
+    fleet = FleetPlanner(_planner(seed), options)
+    peer = PeerRoute("usv2", (60.0, 5.0), np.array([[60.0, 5.0], [60.0, 15.0]]))
+    route = fleet.plan_among([peer], (40.0, 5.0), _KnownBelief(), 400.0)
+    assert fleet.partition is not None
+    assert fleet.region is not None
+    assert route.info.x_star is not None
+    assert fleet.partition.region_of(np.array([route.info.x_star]))[0] == fleet.region
+    assert fleet.region != fleet.partition.assign([(40.0, 5.0), (60.0, 5.0)])[1]
+
+
+def test_a_dropped_boat_gives_its_region_back() -> None:
+    """With one of two peers dropped the fleet is split in two again, not three."""
+    options = CoordinationOptions(separation_m=5.0, outside_region_variance=0.1)
+    fleet = FleetPlanner(_planner(0), options)
+    other = PeerRoute("usv3", (90.0, 90.0))
+    fleet.plan_among([WEST, other], (50.0, 5.0), _KnownBelief(), 200.0)
+    assert fleet.partition is not None
+    assert fleet.partition.k == 3
+    fleet.plan_among([other], (50.0, 5.0), _KnownBelief(), 200.0)
+    assert fleet.partition.k == 2
+
+
+def test_boats_with_ids_agree_on_their_regions_wherever_they_are() -> None:
+    """Three boats, each planning at its own position, take the regions their ids' ranks give: distinct."""
+    options = CoordinationOptions(separation_m=5.0, outside_region_variance=0.1)
+    where = {"usv1": (60.0, 50.0), "usv2": (10.0, 50.0), "usv3": (90.0, 90.0)}
+    regions = []
+    for me, position in where.items():
+        fleet = FleetPlanner(_planner(0), options, vehicle_id=me)
+        peers = [PeerRoute(other, xy) for other, xy in where.items() if other != me]
+        fleet.plan_among(peers, position, _KnownBelief(), 100.0)
+        assert fleet.partition is not None
+        assert fleet.region is not None
+        regions.append(fleet.region)
+        assert fleet.region == fleet.partition.in_order()[sorted(where).index(me)]
+    assert sorted(regions) == [0, 1, 2]

@@ -6,12 +6,13 @@ import asyncio
 import contextlib
 import csv
 import json
+import random
 import signal
 import sqlite3
 from collections import Counter
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -216,6 +217,34 @@ def test_duplicates_bad_payloads_and_refused_samples_never_enter_the_ledger() ->
     assert ledger.received == 2
     assert ledger.rejected_total == 0
     assert ledger.balanced()
+
+
+async def test_mangled_peer_payloads_are_refused_by_reason_and_never_raise() -> None:
+    """2,000 seeded mutations of a good payload (bytes flipped, cut, repeated, odd JSON values): each is
+    a sample or a reason, and the ledger balances."""
+    rng = random.Random(23)
+    ledger = _ledger()
+    store = MissionStore(Path(":memory:"), "usv1")
+    options = FleetOptions(share=["samples"])
+    fleet = FleetSamples(cast(Any, None), PeerSamples(ledger, "usv1", max_peers=4), store, options, PREFIX,
+                         utc=lambda s: s.t_s)  # fmt: skip
+    good = json.dumps(_body(1)).encode()
+    odd: list[Any] = [None, True, "x", 1e308, -1, 2**70, [], {}, float("inf")]
+    for k in range(2000):
+        payload = bytearray(good)
+        if k % 3 == 0:
+            payload[rng.randrange(len(payload))] = rng.randrange(256)
+        elif k % 3 == 1:
+            payload = payload[: rng.randrange(len(payload))] * rng.randrange(1, 3)
+        else:
+            body = _body(rng.randrange(1, 50))
+            body[rng.choice(list(body))] = rng.choice(odd)
+            payload = bytearray(json.dumps(body).encode())
+        result = fleet.take(rng.choice(["usv2", "usv3", "bad id!"]), bytes(payload))
+        assert isinstance(result, Sample | str)
+    assert ledger.balanced()
+    assert fleet.core.counters.received == 2000
+    store.close()
 
 
 def test_a_gap_is_seen_and_a_history_that_covers_it_closes_it() -> None:

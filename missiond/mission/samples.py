@@ -32,6 +32,8 @@ from numpy.typing import NDArray
 
 from missiond.field.types import Bounds
 
+PEER_SOURCE = "fleet:"
+"""The source of another boat's sample begins so (`fleet:mavlink`): never taken for this boat's own."""
 BUFFER_LIMIT = 200_000
 """Samples held between two GP batches at most (11 hours at 5 Hz): past it, readings are rejected."""
 
@@ -205,7 +207,11 @@ class SampleLedger:
         return self.validator.problem(dataclasses.replace(reading, fix_age_s=0.0), None)
 
     def take_peer(self, reading: Reading, vehicle_id: str, origin_id: int) -> Sample:
-        """A peer's sample, checked by `peer_problem` and not yet held, into the buffer under a local id."""
+        """A peer's sample, checked by `peer_problem` and not yet held, into the buffer under a local id.
+
+        Its source is `fleet:<the peer's source>` and its time UTC seconds: only this boat's own
+        `mavlink` samples carry mission-clock time (the survey files and replays read them so).
+        """
         self.received += 1
         self.peer_taken += 1
         sample = Sample(
@@ -214,7 +220,7 @@ class SampleLedger:
             reading.x_m,
             reading.y_m,
             reading.value,
-            reading.source,
+            f"{PEER_SOURCE}{reading.source}",
             vehicle_id,
             origin_id,
         )

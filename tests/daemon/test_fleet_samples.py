@@ -188,6 +188,7 @@ def test_peer_samples_are_learned_in_batches_and_counted_by_vehicle() -> None:
     batch = ledger.take_batch()
     assert batch is not None
     assert len(batch.samples) == 5
+    assert [s.source for s in batch.samples[3:]] == ["fleet:mavlink"] * 2  # its time is UTC
     ledger.learned(batch.batch_id)
     assert ledger.used_by_vehicle == {"usv1": 3, "usv2": 2}
     assert ledger.next_own_id == 4  # this boat's ids stay contiguous whatever the peers send

@@ -87,11 +87,17 @@ def _ask(
             raise ClientError(f"no daemon answered {selector} within {QUERY_TIMEOUT_S:g} s")
 
 
+FLEET_WAIT_S = 2.0
+"""Seconds a query of every vehicle's status waits for their replies: zenoh ends it as soon as every
+status queryable has answered, so this is only paid when a boat is slow (a loaded machine)."""
+
+
 def fetch_status(options: ZenohOptions, vehicle: str | None) -> list[dict[str, Any]]:
     """The status of one vehicle, or of every vehicle reachable under the prefix."""
     selector = f"{options.key_prefix}/{vehicle or '*'}/status"
+    wait_s = 0.5 if vehicle else FLEET_WAIT_S  # every boat, not the first to answer within 0.5 s
     with _session(options) as session:
-        return [json.loads(payload) for _, payload in _ask(session, selector)]
+        return [json.loads(payload) for _, payload in _ask(session, selector, wait_s=wait_s)]
 
 
 def fetch_map(

@@ -1,5 +1,5 @@
-"""Two real `missiond run` daemons on one zenoh router, sharing routes: each plans around the other, and
-pausing one (its own `cmd` key) leaves the other mapping.
+"""Two real `missiond run` daemons on one zenoh router, sharing routes: each plans around the other,
+pausing one (its own `cmd` key) leaves the other mapping, and one killed is dropped from the other's plans.
 
 The router runs in this process on a free loopback port; both daemons are its clients (no listening
 socket of their own, multicast off), each with its own SITL, GP worker, planner process, ground-station
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
 import sys
 import time
 from asyncio.subprocess import PIPE
@@ -30,7 +32,11 @@ pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 SEPARATION_M = 10.0
 WAIT_S = 120.0
-"""Wall seconds only a failing test waits (two daemons start torch and a SITL each on shared cores)."""
+"""Wall seconds only a failing test waits for a status."""
+STARTUP_S = 400.0
+"""...and for the first plans around each other: two daemons start torch three times each (daemon, GP
+worker, planner) and a SITL on two shared cores; at load 22 a GP worker had not learned its first batch
+120 s after its start."""
 
 
 def _boat(vehicle_id: str, router: str, start_x_m: float) -> dict[str, Any]:
@@ -59,11 +65,15 @@ class _Statuses:
             self.seen[str(status["vehicle_id"])].append(status)
 
     async def wait(
-        self, vehicle: str, what: str, predicate: Callable[[dict[str, Any]], bool]
+        self,
+        vehicle: str,
+        what: str,
+        predicate: Callable[[dict[str, Any]], bool],
+        timeout_s: float = WAIT_S,
     ) -> dict[str, Any]:
         """The first status of `vehicle` from now on for which `predicate` holds."""
         start = len(self.seen[vehicle])
-        deadline = time.monotonic() + WAIT_S
+        deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             for status in self.seen[vehicle][start:]:
                 if predicate(status):
@@ -71,7 +81,7 @@ class _Statuses:
             start = len(self.seen[vehicle])
             await asyncio.sleep(0.05)
         last = self.seen[vehicle][-1] if self.seen[vehicle] else {}
-        raise AssertionError(f"{vehicle}: not within {WAIT_S} s: {what}; last {last}")
+        raise AssertionError(f"{vehicle}: not within {timeout_s} s: {what}; last {last}")
 
 
 async def _cli(*args: str) -> str:
@@ -100,10 +110,12 @@ def _planned_around(other: str) -> Callable[[dict[str, Any]], bool]:
     return holds
 
 
+@pytest.mark.timeout(900)  # the suite's 300 s is for one daemon; two at load 20 take longer
 async def test_two_daemons_plan_around_each_other_and_a_paused_boat_leaves_the_other_mapping(
     tmp_path: Path,
 ) -> None:
-    """usv1 and usv2 hear each other's routes and plan around them; usv1 paused, usv2 drives and learns on."""
+    """usv1 and usv2 hear each other's routes and plan around them; usv1 paused, usv2 drives and learns on;
+    usv1 killed, usv2 drops it after `fleet.peer_timeout_s` and maps on alone."""
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     statuses = _Statuses()
     with Router([router]):
@@ -114,8 +126,8 @@ async def test_two_daemons_plan_around_each_other_and_a_paused_boat_leaves_the_o
         ):
             watcher = asyncio.create_task(statuses.watch(bus))
             try:
-                await statuses.wait("usv1", "plans around usv2", _planned_around("usv2"))
-                await statuses.wait("usv2", "plans around usv1", _planned_around("usv1"))
+                await statuses.wait("usv1", "plans around usv2", _planned_around("usv2"), STARTUP_S)
+                await statuses.wait("usv2", "plans around usv1", _planned_around("usv1"), STARTUP_S)
 
                 [answer] = await bus.query(VehicleKeys("missiond", "usv1").cmd, 10.0, b"pause")
                 assert json.loads(answer.payload) == {"command": "pause", "result": "accepted"}
@@ -147,6 +159,18 @@ async def test_two_daemons_plan_around_each_other_and_a_paused_boat_leaves_the_o
                     least = statuses.seen[vehicle][-1]["fleet_min_route_separation_m"]
                     assert least is None or least >= SEPARATION_M - 0.5, (vehicle, least)
                     assert statuses.seen[vehicle][-1]["fleet_rejected"] == {}
+                assert one.process.returncode is None, one.log_tail()
+
+                # usv1 killed outright: its token goes with its session; usv2 drops it from its plans
+                # after fleet.peer_timeout_s (10 mission s, half a wall second at scaled:20) and maps on.
+                os.killpg(one.process.pid, signal.SIGKILL)
+                dropped = await statuses.wait(
+                    "usv2",
+                    "usv1 dropped",
+                    lambda s: s["fleet_peers_dropped"] == 1 and "usv1" not in s["fleet_peers"],
+                )
+                replans = dropped["replans"]
+                after = await statuses.wait("usv2", "replanning alone", lambda s: s["replans"] > replans)
+                assert after["phase"] == "mapping"
             finally:
                 watcher.cancel()
-            assert one.process.returncode is None, one.log_tail()

@@ -47,7 +47,9 @@ def _init(config: MissionConfig) -> None:
     workspace = build_workspace(config, build_field(config.field, frame), frame)
     planner = build_planner(config.planner, workspace)
     if config.fleet.shares_routes:
-        planner = FleetPlanner(planner, config.fleet.coordination())  # type: ignore[arg-type]
+        # With its id: the i-th boat by id takes the i-th region (fleet.outside_region_variance < 1).
+        coordination = config.fleet.coordination()
+        planner = FleetPlanner(planner, coordination, config.mission.vehicle_id)  # type: ignore[arg-type]
     _state["planner"] = planner
     _state["model"] = (-1, None)
 

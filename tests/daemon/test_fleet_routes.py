@@ -333,8 +333,12 @@ def _belief() -> Belief:
 
 @pytest.mark.slow
 def test_the_planner_process_plans_around_the_peers_sent_with_each_request() -> None:
-    """With fleet.share "routes" the spawned planner is a FleetPlanner: the peers sent are kept clear."""
-    config = load_config(REPO_ROOT / "configs/default.toml", ['fleet.share=["routes"]', "planner.n_max=150"])
+    """With fleet.share "routes" the spawned planner is a FleetPlanner: the peers sent are kept clear.
+
+    It plans as `mission.vehicle_id` (usv1): with the fleet's regions, the first of the two by id.
+    """
+    settings = ['fleet.share=["routes"]', "planner.n_max=150", "fleet.outside_region_variance=0.5"]
+    config = load_config(REPO_ROOT / "configs/default.toml", settings)  # with the regions: usv1's the west
     peer = PeerRoute("usv2", (52.0, 5.0), np.array([[52.0, 5.0], [52.0, 50.0], [90.0, 50.0], [90.0, 95.0]]))
     planner = ProcessPlanner(config)
     try:

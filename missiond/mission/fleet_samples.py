@@ -40,7 +40,6 @@ import json
 import logging
 import math
 import re
-import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -313,7 +312,6 @@ class FleetSamples:
         self.utc = utc
         self._wanted: asyncio.Queue[str] = asyncio.Queue()
         self._queued: set[str] = set()
-        self._retry_at: dict[str, float] = {}
         self.alive: set[str] = set()
         """The other boats whose liveliness token is there now."""
 
@@ -422,17 +420,16 @@ class FleetSamples:
             self._wanted.put_nowait(vehicle_id)
 
     async def _catchups(self) -> None:
+        loop = asyncio.get_running_loop()
         while True:
             vehicle_id = await self._wanted.get()
-            wait_s = self._retry_at.get(vehicle_id, 0.0) - time.monotonic()
-            if wait_s > 0:
-                await asyncio.sleep(wait_s)  # a failed one waits a little; the others queue behind it
             self._queued.discard(vehicle_id)
             if await self.catch_up(vehicle_id):
-                self._retry_at.pop(vehicle_id, None)
-            else:
-                self._retry_at[vehicle_id] = time.monotonic() + self.options.catchup_retry_s
-                self.want(vehicle_id)
+                continue
+            # Failed: again after a while, not in the way of the other boats' catch-ups; a boat whose
+            # token is gone is not asked again until it is back (its token's return asks).
+            if vehicle_id in self.alive:
+                loop.call_later(self.options.catchup_retry_s, self.want, vehicle_id)
 
     async def final_catch_up(self, timeout_s: float) -> int:
         """At the mission's end: one last ask of every boat alive, within `timeout_s`; samples taken.

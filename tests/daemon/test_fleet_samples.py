@@ -451,6 +451,22 @@ async def test_after_a_router_restart_a_boat_catches_up_what_was_lost(tmp_path: 
     store.close()
 
 
+@pytest.mark.network
+async def test_a_failed_catch_up_is_tried_again_while_the_boat_is_alive(tmp_path: Path) -> None:
+    """A history that is not there yet (no queryable) fails the catch-up; it is asked again after
+    `catchup_retry_s` while the boat's token is there, and succeeds once its history is served."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    peer_options = ZenohOptions(listen=[], connect=[endpoint], key_prefix=PREFIX)
+    async with _boat(tmp_path, endpoint) as fleet, ZenohBus(peer_options) as peer_bus:
+        peer = FakePeer(peer_bus, "usv2", chunk=10)
+        peer.commit(3, publish=False)
+        peer_bus.declare_alive(peer.keys.alive)  # alive, but no history served yet
+        await eventually("a failed catch-up", lambda: fleet.core.counters.catchup_failures >= 1, 60.0)
+        peer.bus.serve(peer.keys.samples_history, lambda request: history_reply(
+            peer.store, "usv2", after_parameter(request.parameters), 10, lambda s: s.t_s))  # fmt: skip
+        await eventually("caught up on a retry", lambda: fleet.core.through("usv2") == 3, 60.0)
+
+
 def _subscribed(peer_bus: ZenohBus, key: str = f"{PREFIX}/usv2/samples") -> bool:
     """The boat's subscription has reached the peer (zenoh declares it asynchronously)."""
     publisher: Any = peer_bus.session.declare_publisher(key)

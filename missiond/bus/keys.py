@@ -12,7 +12,7 @@
 | `gp/posterior` | `.npz`: JSON `header` (batch id, ok, ...) and `state` (worker -> daemon) | published |
 | `map` | `.npz` or JSON grid of the newest posterior; selector `res`, `layer`, `bbox`, `format` | queryable |
 | `map/state` | the newest posterior's `state_bytes()` | queryable |
-| `path` | JSON: `{"waypoints": [[x, y], ...], "info": {...}}` | published on each replan; queryable |
+| `path` | JSON: `{"waypoints": [[x, y], ...], "info": {..., "x_star"}}` | published each replan; queryable |
 | `events` | JSON: `{"t_s", "event", "detail"}` | published |
 | `cmd` | `pause`, `resume`, `abort` (text or `{"command": ...}`), answered with the outcome | queryable |
 """

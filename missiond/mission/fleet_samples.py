@@ -52,7 +52,7 @@ from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config import MissionConfig
 from missiond.config.fleet_options import FleetOptions
 from missiond.errors import MissiondError
-from missiond.mission.samples import Reading, Sample, SampleLedger, sample_payload
+from missiond.mission.samples import BUFFER_LIMIT, Reading, Sample, SampleLedger, sample_payload
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
 
@@ -67,6 +67,7 @@ MAX_HISTORY_BYTES = 8_000_000
 """A history reply at most (10,000 samples of ~200 bytes is 2 MB)."""
 _SOURCE_CHARS = 32
 DUPLICATE = "duplicate"
+BUFFER_FULL = "buffer full"
 TOO_MANY_PEERS = "too many peers"
 MAX_CHUNKS = 100_000
 """Chunks one catch-up asks for at most (each must advance; this only bounds a misbehaving peer)."""
@@ -213,6 +214,8 @@ class PeerSamples:
         if origin_id in seen:
             self.counters.duplicates += 1
             return DUPLICATE
+        if self.ledger.buffered >= BUFFER_LIMIT:  # the worker is far behind: bounded, and not marked seen
+            return self._reject(BUFFER_FULL)
         seen.add(origin_id)
         problem = self.ledger.peer_problem(reading)
         if problem is not None:
@@ -454,9 +457,11 @@ class FleetSamples:
                 counters.catchup_failures += 1
                 return False
             samples, last_id, more = body
-            for item in samples:
-                if isinstance(self.core.offer(vehicle_id, item), Sample):
-                    counters.catchup_samples += 1
+            results = [self.core.offer(vehicle_id, item) for item in samples]
+            counters.catchup_samples += sum(isinstance(r, Sample) for r in results)
+            if BUFFER_FULL in results:  # not taken, not seen: asked for again later, never skipped
+                counters.catchup_failures += 1
+                return False
             ids = [i["id"] for i in samples if isinstance(i, dict) and isinstance(i.get("id"), int)]
             advanced = max(ids, default=after)
             if not more or advanced <= after:

@@ -25,6 +25,7 @@ from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config import MissionConfig
 from missiond.config.fleet_options import FleetOptions
 from missiond.geo.samples_log import SampleLog
+from missiond.mission import fleet_samples
 from missiond.mission.fleet_samples import (
     DUPLICATE,
     TOO_MANY_PEERS,
@@ -246,6 +247,19 @@ async def test_mangled_peer_payloads_are_refused_by_reason_and_never_raise() -> 
     assert ledger.balanced()
     assert fleet.core.counters.received == 2000
     store.close()
+
+
+def test_a_full_buffer_refuses_a_peer_sample_without_marking_it_seen(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Past the ledger's buffer limit a peer sample is `buffer full` and not seen: it is taken later."""
+    monkeypatch.setattr(fleet_samples, "BUFFER_LIMIT", 2)
+    ledger = _ledger()
+    core = PeerSamples(ledger, "usv1", max_peers=4)
+    _own(ledger, 2)
+    assert core.offer("usv2", _body(1)) == "buffer full"
+    assert core.through("usv2") == 0
+    ledger.take_batch()
+    assert isinstance(core.offer("usv2", _body(1)), Sample)
+    assert ledger.balanced()
 
 
 def test_a_gap_is_seen_and_a_history_that_covers_it_closes_it() -> None:

@@ -24,9 +24,10 @@ class MissionStatus:
     phase: Phase = "starting"
     mission_time_s: float = 0.0
     samples_received: int = 0
-    """Readings of the mapped quantity offered to the mission (MAVLink and the zenoh `sensor` key)."""
+    """Readings of the mapped quantity offered to the mission (MAVLink and the zenoh `sensor` key), and
+    in a fleet the other boats' samples taken (`fleet_samples_received` counts every one heard)."""
     samples_accepted: int = 0
-    """Accepted samples committed to the state database."""
+    """Accepted samples committed to the state database (a fleet's other boats' too: see `_by_vehicle`)."""
     samples_used: int = 0
     """Samples the model has learned (its checkpoint knows them)."""
     samples_pending: int = 0

@@ -309,6 +309,9 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
 async def restart_router(fleet: Fleet, outage_s: float) -> None:
     """SIGKILL the router while both boats map, start it again after `outage_s`; both must be heard again."""
     assert fleet.router is not None
+    for boat in fleet.boats:  # a boat just resumed first gets its clock going: no outage in its start-up
+        with contextlib.suppress(TimeoutError):
+            await wait_for(fleet, boat.vehicle_id, lambda s: s.get("phase") == "mapping", 120.0, 0)
     before = {b.vehicle_id: fleet.last_status(b.vehicle_id) for b in fleet.boats}
     fleet.router.send_signal(signal.SIGKILL)
     await fleet.router.wait()
@@ -751,7 +754,8 @@ def step_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
                 f"router down {router['outage_wall_s']:.1f} wall s: {vid} heard {seen['heard_after_s']:.1f} s"
                 f" after its restart, mission {_rounded(seen['mission_s'])} s, accepted {seen['accepted']}"
             )
-            on = seen["phase"] in RUNNING and seen["accepted"][1] > (seen["accepted"][0] or 0)
+            (t0, t1), (n0, n1) = seen["mission_s"], seen["accepted"]
+            on = seen["phase"] in RUNNING and t1 > (t0 or 0.0) and n1 > (n0 or 0)
             goals.append(Goal(on, f"{vid} went on through the router's restart and was heard again"))
     return goals
 
@@ -793,8 +797,23 @@ end it reads each state dir (`status.json`, `mission.sqlite`, `map.npz`).
   with another). A boat that ended first cannot learn the other's later samples: those are counted.
 - *Maps agree*: RMSE between the two `map.npz` means over water, against the field's sd there
   (goal < {MAP_AGREEMENT_GOAL}).
-- *Separation*: each published plan against the other boat's newest pose and the rest of its newest
-  route when the plan arrived (goal: at least `fleet.separation_m`).
+- *Separation*: each published plan against the other boat's positions (the poses of the second
+  before it arrived) and the rest of its newest route from there (goal: at least `fleet.separation_m`;
+  a plan that started within it only keeps from coming closer and is counted apart), beside each
+  daemon's own `fleet_min_route_separation_m`.
+- *The other boat goes on*: from the SIGKILL to the resumed daemon's first status (up to the end of
+  its own mission), the first boat's statuses are all surveying or mapping, its accepted count rises
+  and no two statuses are more than {STATUS_GAP_GOAL_S:g} s apart. *Through the router's restart*:
+  each boat is heard again with its mission time and accepted count past those before the outage.
+
+Two things the figures depend on. The boats start (imports, GP worker, SITL) at their own pace, and
+a resumed boat's clock stands still while it is down, so the boats end at different wall times; a
+boat stops taking the other's samples when it stops (docs/fleet.md), so the one that ends first
+lacks the other's last samples: they are counted ("accepted after it stopped"), not required, and
+the maps' agreement pays for them. And every boat learns both boats' samples: twice the GP work of
+a boat alone, at `scaled:20`, on a machine shared with other sessions; a worker that falls behind
+ends `stopped` with a backlog (`mission.drain_timeout_s`), and its map, the agreement and the
+exactly-once goals fail with it. The load average during the run is in the table.
 
 ## Results (commit {commit}, `{" ".join(argv) or "defaults"}`, load average at the end {load})
 

@@ -272,7 +272,7 @@ def history_reply(store: MissionStore, vehicle_id: str, after_id: int, limit: in
         "after": after_id,
         "last_id": last_id,
         "more": more,
-        "samples": [sample_payload(s, utc(s), vehicle_id) for s in samples],
+        "samples": [sample_payload(s, utc(s) if kept is None else kept, vehicle_id) for s, kept in samples],
     }
     return json.dumps(body, default=float).encode()
 
@@ -526,4 +526,5 @@ def build_fleet_samples(
     if not fleet.shares_samples:
         return None
     core = peer_samples(ledger, store, fleet, on_sample=on_sample)
+    store.utc_of = utc  # kept with each sample: this run's epoch is not the one of a resumed run's first
     return FleetSamples(bus, core, store, fleet, fleet.prefix(config.zenoh.key_prefix), utc=utc)

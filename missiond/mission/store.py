@@ -5,8 +5,9 @@ What it holds, and why each is enough to resume:
 - `samples`: every accepted sample (group commits; a sample counts as *accepted* once committed), with
   the id of the batch that taught it to the model once a checkpoint covers it, and whose it is: the
   boat that measured it and its id there (`vehicle_id`, `origin_id`, unique together, so a fleet
-  peer's sample delivered twice, or again after a restart, is one row). A database from before fleets
-  gets both columns when it is opened: its rows are this boat's, under their own ids;
+  peer's sample delivered twice, or again after a restart, is one row), and its UTC time (`utc_s`,
+  for the fleet's sample history). A database from before fleets gets the columns when it is opened:
+  its rows are this boat's, under their own ids, their UTC time unknown;
 - `checkpoints`: the model's `state_bytes()` after each update, written in the same transaction that
   marks its samples learned, so a checkpoint and "which samples it knows" can never disagree;
 - `learning`: how each update's hyperparameter learning ended (per learning run: its objective
@@ -46,7 +47,7 @@ _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS samples (
     id INTEGER PRIMARY KEY, t_s REAL, x_m REAL, y_m REAL, value REAL, source TEXT, batch_id INTEGER,
-    vehicle_id TEXT NOT NULL DEFAULT '', origin_id INTEGER
+    vehicle_id TEXT NOT NULL DEFAULT '', origin_id INTEGER, utc_s REAL
 );
 CREATE INDEX IF NOT EXISTS samples_unlearned ON samples (batch_id) WHERE batch_id IS NULL;
 CREATE TABLE IF NOT EXISTS checkpoints (
@@ -121,6 +122,9 @@ class MissionStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable at each checkpoint of WAL
         self._db.executescript(_SCHEMA)
+        self.utc_of: Callable[[Sample], float] | None = None
+        """A sample's time in UTC seconds, kept with it (a history served after `--resume` needs the
+        epoch of the run that took it); None: not kept."""
         self.migrated = self._migrate()
         """True when this open added the sample identity columns to an older database."""
         self.committed = self._count("SELECT COUNT(*) FROM samples")
@@ -137,6 +141,9 @@ class MissionStore:
             with self._transaction():
                 self._db.execute("ALTER TABLE samples ADD COLUMN vehicle_id TEXT NOT NULL DEFAULT ''")
                 self._db.execute("ALTER TABLE samples ADD COLUMN origin_id INTEGER")
+        if "utc_s" not in columns:  # unknown for the rows already there (NULL)
+            with self._transaction():
+                self._db.execute("ALTER TABLE samples ADD COLUMN utc_s REAL")
         # Rows without an owner are this boat's own, under their own ids (also a table made before
         # the owner was known: `vehicle_id` was "" then).
         if self.vehicle_id:
@@ -218,9 +225,11 @@ class MissionStore:
             with self._lock, self._transaction():
                 for s in samples:
                     owner = s.vehicle_id or self.vehicle_id
+                    utc_s = self.utc_of(s) if self.utc_of is not None else None
                     cursor = self._db.execute(
-                        f"INSERT OR IGNORE INTO samples ({_SAMPLE_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                        (s.sample_id, s.t_s, s.x_m, s.y_m, s.value, s.source, owner, s.origin),
+                        f"INSERT OR IGNORE INTO samples ({_SAMPLE_COLUMNS}, utc_s) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (s.sample_id, s.t_s, s.x_m, s.y_m, s.value, s.source, owner, s.origin, utc_s),
                     )
                     if cursor.rowcount > 0:
                         added[owner] += 1
@@ -229,15 +238,18 @@ class MissionStore:
                 self.committed_by_vehicle[owner] = self.committed_by_vehicle.get(owner, 0) + n
         return self.committed
 
-    def history(self, vehicle_id: str, after_id: int, limit: int) -> list[Sample]:
-        """`vehicle_id`'s committed samples with origin ids above `after_id`, in id order, at most `limit`."""
+    def history(self, vehicle_id: str, after_id: int, limit: int) -> list[tuple[Sample, float | None]]:
+        """`vehicle_id`'s samples after `after_id` in id order (at most `limit`), with their kept UTC time.
+
+        The time is None for a row committed without `utc_of` (before fleets, or a mission alone).
+        """
         with self._lock:
             rows = self._db.execute(
-                f"SELECT {_SAMPLE_COLUMNS} FROM samples WHERE vehicle_id = ? AND origin_id > ? "
+                f"SELECT {_SAMPLE_COLUMNS}, utc_s FROM samples WHERE vehicle_id = ? AND origin_id > ? "
                 "ORDER BY origin_id LIMIT ?",
                 (vehicle_id, after_id, limit),
             ).fetchall()
-        return [_sample(r) for r in rows]
+        return [(_sample(r), None if r[8] is None else float(r[8])) for r in rows]
 
     def origin_ids(self, exclude: str) -> dict[str, list[int]]:
         """The origin ids held of every boat but `exclude`, sorted (what a fleet boat has of its peers)."""

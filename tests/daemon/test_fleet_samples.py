@@ -90,7 +90,7 @@ def test_a_pre_fleet_database_is_migrated_and_resumes_with_its_samples_as_this_b
     assert [(s.vehicle_id, s.origin) for s in store.unlearned_samples()] == [("usv1", 2)]
     assert store.last_origin_id("usv1") == 2
     assert store.learned_by_vehicle(1) == {"usv1": 1}
-    assert [s.origin for s in store.history("usv1", 0, 10)] == [1, 2]
+    assert [(s.origin, utc) for s, utc in store.history("usv1", 0, 10)] == [(1, None), (2, None)]
     store.close()
     again = MissionStore.open(tmp_path, resume=True, vehicle_id="usv1")
     assert not again.migrated  # once is enough
@@ -148,6 +148,19 @@ def test_the_same_sample_of_a_vehicle_is_one_row_however_often_it_is_added(tmp_p
     assert store.committed_by_vehicle == {"usv1": 1, "usv2": 1, "usv3": 1}
     assert store.origin_ids(exclude="usv1") == {"usv2": [7], "usv3": [7]}
     assert store.count("samples") == 3
+    store.close()
+
+
+def test_the_history_serves_the_utc_time_kept_with_each_sample(tmp_path: Path) -> None:
+    """A sample's UTC time is kept at its commit: a later run (another epoch) serves that one."""
+    store = MissionStore.open(tmp_path, resume=False, vehicle_id="usv1")
+    store.utc_of = lambda s: 1000.0 + s.t_s  # the first run's epoch
+    ledger = _ledger()
+    store.add_samples(_own(ledger, 2))
+    store.utc_of = lambda s: 5000.0 + s.t_s  # a resumed run's
+    store.add_samples(_own(ledger, 1, t0_s=100.0))
+    reply = json.loads(history_reply(store, "usv1", 0, 10, lambda s: -1.0))
+    assert [s["utc_s"] for s in reply["samples"]] == [1000.0, 1001.0, 5100.0]
     store.close()
 
 

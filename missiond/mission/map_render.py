@@ -1,34 +1,59 @@
-"""Heavy `map` grids rendered in a child process (spawn), so no query holds the daemon's GIL or cores.
+"""Heavy `map` grids answered by a child process on its own zenoh session, off the daemon's process.
 
-A res-1000 grid is a million predictions and, as JSON, some 70 MB of text: seconds to a minute of work
-that, on a thread of the daemon, held the GIL between torch's operations and stalled the event loop for
-seconds. Here the daemon's thread only waits on a pipe, the child runs at a lower CPU priority with one
-torch thread (the planner and the GP worker come first), and a render past `map_timeout_s` is stopped by
-killing the child (the next heavy query starts another). The child restores each posterior once (by
-version) from its state bytes, checks the reply's size against `map_max_bytes` before sending it, and
-gives its freed memory back to the system after each render.
+A res-1000 grid is a million predictions and, as JSON, some 70 MB of text. Rendered in a child but sent
+from the daemon, the reply still stalled the daemon's loop for over a second: zenoh-python holds the GIL
+while it copies a reply. So the renderer (`missiond-map`, spawn, nice 10, one torch thread) declares the
+`map` queryable on a session of its own, next to the daemon's:
+
+- both see every `map` query and decide by the same rule (`mapquery.renders_in_child`) who answers it:
+  the renderer a heavy grid within `map_max_bytes` at least, the daemon everything else; the other one
+  drops the query without a reply. The renderer answers only after the daemon has taken the handover
+  (`declared` -> `go` over the pipe), and the daemon answers again only once the child is gone, so a
+  query gets one reply, or none in the instant of a handover (a client asks again);
+- the child takes the newest posterior from the daemon over the spawn pipe (never the public bus),
+  restored once a version;
+- it listens where the daemon listens (port 0: a free one) and connects to the daemon: zenoh's gossip
+  lets a peer client connect to it directly; a client-mode client is routed by the daemon's zenoh
+  runtime, which copies without the GIL;
+- one heavy render at a time (another grid is busy, two more queries for the same grid wait for it),
+  bounded by `map_max_bytes` and `map_timeout_s`: a render past it is refused to every waiter, then
+  the child exits and the daemon starts another (a torch call cannot be interrupted); a child that does
+  not say so in `map_timeout_s` + `STOP_GRACE_S` is killed.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
+import dataclasses
 import logging
 import os
+import queue
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import Any
 
+from missiond.bus.options import ZenohOptions
 from missiond.launcher import setup_for, spawn_process, trim_heap
 from missiond.mission.mapquery import (
     MapLimitError,
     MapLimits,
     MapQueryError,
     MapRequest,
+    MapSelectorError,
+    Posterior,
     check_size,
+    describe,
     map_grid,
+    parse_selector,
     render,
+    renders_in_child,
 )
+from missiond.mission.worker import worker_endpoints
 from missiond.planning.workspace import Workspace
 
 logger = logging.getLogger(__name__)
@@ -36,154 +61,533 @@ logger = logging.getLogger(__name__)
 RENDER_NICENESS = 10
 """Below the daemon: a map a client waits for matters less than the next plan."""
 STOP_TIMEOUT_S = 10.0
-"""A killed child exits at once, but on a loaded machine it may take seconds to be scheduled and reaped."""
+"""A child told to stop exits at once, but on a loaded machine it may take seconds to be scheduled."""
+STOP_GRACE_S = 15.0
+"""Past `map_timeout_s` and this, a child that has not stopped its render itself is killed."""
+POLL_S = 0.5
+"""How often the daemon's keeper looks at a quiet pipe (close, the kill deadline, a dead child)."""
+RETIRE_GRACE_S = 1.0
+"""Seconds the retired child's queryable drops queries before it is undeclared, and its session stays
+open after."""
+PULL_TIMEOUT_S = 30.0
+"""How long the child waits for the daemon to send the newest posterior."""
+MAX_JOINERS = 2
+"""Queries that wait for the same heavy grid at most: the other threads stay free."""
+QUERY_THREADS = 4
+PENDING_QUERIES = 8
+MAX_QUERY_PAYLOAD = 4096
+"""As the daemon's bus (`zenoh_bus.MAX_QUERY_PAYLOAD`): a longer payload is the daemon's to refuse."""
 
 
 class MapRenderError(MapQueryError):
-    """The renderer failed this query (its process died, or the posterior did not restore)."""
+    """The renderer failed this query (the posterior did not come or did not restore)."""
 
 
-def _serve(conn: Connection, workspace: Workspace) -> None:
-    """The child: answer (version, state | None, request, max_bytes) messages until the pipe closes."""
+@dataclass(frozen=True)
+class RendererSpec:
+    """What the renderer's process needs; picklable, passed through the spawn pipe."""
+
+    workspace: Workspace
+    limits: MapLimits
+    zenoh: ZenohOptions
+    """Its own session (`renderer_endpoints`)."""
+    key: str
+    """The `map` key it answers heavy grids on."""
+    log_level: str = "WARNING"
+    log_format: str = "text"
+
+
+def renderer_endpoints(options: ZenohOptions) -> ZenohOptions:
+    """The renderer's session: a peer connected to the daemon, listening where it listens (any port).
+
+    Listening lets clients reach it directly (zenoh's gossip), so its replies skip the daemon's
+    process. A daemon that is a client of a router has the renderer connect to the router too.
+    """
+    base = worker_endpoints(options)
+    if base.mode == "client" or not options.listen:
+        return base
+    listen = [endpoint.rsplit(":", 1)[0] + ":0" for endpoint in options.listen]
+    return dataclasses.replace(base, listen=listen)
+
+
+# -- the child ----------------------------------------------------------------------------------------
+
+
+class _Pipe:
+    """The child's end: sends from any thread; the main thread reads, handing posteriors to `pull`."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+        self._send_lock = threading.Lock()
+        self._pull_lock = threading.Lock()
+        self._replies: queue.Queue[tuple[str, int, bytes | None]] = queue.Queue()
+        self.go = threading.Event()
+
+    def send(self, *message: object) -> None:
+        """Tell the daemon something (thread-safe); a closed pipe is ignored: the child is ending."""
+        with self._send_lock, contextlib.suppress(OSError):
+            self.conn.send(message)
+
+    def read(self) -> None:
+        """The main thread: until the pipe closes (the daemon ends this child)."""
+        while True:
+            try:
+                kind, *rest = self.conn.recv()
+                if kind == "go":
+                    self.go.set()
+                elif kind == "posterior":
+                    self._replies.put(("posterior", rest[0], self.conn.recv_bytes()))
+                else:  # "same" or "none"
+                    self._replies.put((kind, rest[0] if rest else -1, None))
+            except (EOFError, OSError):
+                return
+
+    def pull(self, have: int) -> tuple[str, int, bytes | None]:
+        """The daemon's newest posterior: (`posterior`, version, state), (`same`, version) or (`none`)."""
+        with self._pull_lock:
+            self.send("newest", have)
+            try:
+                return self._replies.get(timeout=PULL_TIMEOUT_S)
+            except queue.Empty:
+                raise MapRenderError("the daemon did not send its posterior: ask again") from None
+
+
+class _Model:
+    """The newest posterior restored here, once a version."""
+
+    def __init__(self, pipe: _Pipe) -> None:
+        self._pipe = pipe
+        self._lock = threading.Lock()
+        self.version = -1
+        self.model: Any = None
+
+    def newest(self) -> tuple[int, Any]:
+        """(version, regressor) of the daemon's newest posterior; MapQueryError when there is none."""
+        from missiond.gp import load_state
+
+        with self._lock:
+            kind, version, state = self._pipe.pull(self.version)
+            if kind == "none":
+                raise MapQueryError("no map yet: the first GP update has not been learned")
+            if kind == "posterior":
+                assert state is not None
+                self.model = None  # the old one's memory goes before the new one is built
+                try:
+                    self.model, self.version = load_state(state), version
+                except (ValueError, RuntimeError, KeyError) as exc:
+                    self.version = -1
+                    raise MapRenderError(f"the posterior did not restore: {exc}") from None
+            return self.version, self.model
+
+
+@dataclass
+class _Job:
+    """One heavy render in flight; the queries for the same grid wait on `done`."""
+
+    request: MapRequest
+    version: int
+    started_s: float
+    done: threading.Event = field(default_factory=threading.Event)
+    body: bytes | None = None
+    error: MapQueryError | None = None
+    waiters: int = 1
+    stopped: bool = False
+
+
+class HeavyRenders:
+    """One heavy render at a time, bounded by `map_timeout_s`; the same grid joins it, another is busy.
+
+    `serve(request, reply)` renders (or joins, or refuses) and calls `reply(body, error)` once. A render
+    past the timeout is refused to each of its waiters; once they all have their reply, `on_stopped`
+    runs (the child then ends: its render cannot be interrupted) and every later query is refused.
+    """
+
+    def __init__(
+        self,
+        limits: MapLimits,
+        newest: Callable[[], tuple[int, Any]],
+        rendering: Callable[[MapRequest, Any], bytes],
+        on_stopped: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.limits = limits
+        self._newest = newest
+        self._rendering = rendering
+        self._on_stopped = on_stopped
+        self._lock = threading.Lock()
+        self._job: _Job | None = None
+        self._kept: tuple[MapRequest, int, bytes] | None = None
+        """The last reply, for the same query again on the same posterior (dropped on the next)."""
+        self._stopping = False
+        self.renders = 0
+
+    def waiting(self) -> int:
+        """Queries waiting for the render in flight (0 when none renders)."""
+        with self._lock:
+            return 0 if self._job is None else self._job.waiters
+
+    def serve(self, request: MapRequest, reply: Callable[[bytes | None, MapQueryError | None], None]) -> None:
+        """Answer one query: `reply(body, None)` or `reply(None, error)`, exactly once."""
+        try:
+            version, model = self._newest()
+            job, mine, kept = self._join(request, version)
+        except MapQueryError as exc:
+            reply(None, exc)
+            return
+        if kept is not None:
+            reply(kept, None)
+            return
+        assert job is not None
+        if mine:
+            threading.Thread(target=self._run, args=(job, model), name="map render", daemon=True).start()
+        self._wait(job)
+        reply(job.body, job.error)
+        self._leave(job)
+
+    def _join(self, request: MapRequest, version: int) -> tuple[_Job | None, bool, bytes | None]:
+        with self._lock:
+            if self._stopping:
+                raise MapLimitError(
+                    f"the map renderer is restarting after a render past zenoh.map_timeout_s ="
+                    f" {self.limits.timeout_s:g} s: ask again"
+                )
+            kept = self._kept
+            if kept is not None and kept[1] != version:
+                kept = self._kept = None  # a newer posterior: the old reply's memory goes
+            if kept is not None and kept[0] == request:
+                return None, False, kept[2]
+            job = self._job
+            if job is None:
+                job = self._job = _Job(request, version, time.monotonic())
+                return job, True, None
+            if job.request == request and job.version == version and job.waiters <= MAX_JOINERS:
+                job.waiters += 1
+                return job, False, None
+            raise MapLimitError(
+                f"busy: a {describe(job.request)} map is rendering (one grid over"
+                f" zenoh.map_heavy_cells = {self.limits.heavy_cells:,} cells at a time): ask again"
+            )
+
+    def _run(self, job: _Job, model: Any) -> None:
+        try:
+            body = self._rendering(job.request, model)
+            check_size(len(body), self.limits)
+        except MapQueryError as exc:
+            result: tuple[bytes | None, MapQueryError | None] = (None, exc)
+        except Exception as exc:  # a failed prediction fails this query, not the child
+            result = (None, MapRenderError(f"map render failed: {type(exc).__name__}: {exc}"))
+        else:
+            result = (body, None)
+        with self._lock:
+            if not job.stopped:
+                job.body, job.error = result
+                if job.body is not None:
+                    self.renders += 1
+                    self._kept = (job.request, job.version, job.body)
+                if self._job is job:
+                    self._job = None
+                job.done.set()
+        del result
+
+    def _wait(self, job: _Job) -> None:
+        if job.done.wait(max(0.0, job.started_s + self.limits.timeout_s - time.monotonic())):
+            return
+        with self._lock:
+            if not job.done.is_set():
+                job.stopped, self._stopping = True, True
+                job.error = MapLimitError(
+                    f"map render took over zenoh.map_timeout_s = {self.limits.timeout_s:g} s: stopped;"
+                    " ask for a smaller res or a bbox"
+                )
+                job.done.set()
+
+    def _leave(self, job: _Job) -> None:
+        with self._lock:
+            job.waiters -= 1
+            last = job.waiters == 0 and job.stopped
+        if last:
+            self._on_stopped()
+
+
+def _serve(conn: Connection, spec: RendererSpec) -> None:
+    """The child: declare the heavy `map` queryable on a session of its own and answer until told to end."""
     import torch
 
     torch.set_num_threads(1)  # it shares the cores with the daemon, the worker, the planner, the SITL
-    os.nice(RENDER_NICENESS)
-    from missiond.gp import load_state
+    with contextlib.suppress(OSError):
+        os.nice(RENDER_NICENESS)
+    import zenoh
 
-    model: tuple[int, Any] = (-1, None)
-    conn.send(("ready", ""))
-    while True:
+    from missiond.bus.zenoh_bus import zenoh_config
+
+    pipe = _Pipe(conn)
+    model = _Model(pipe)
+
+    def rendering(request: MapRequest, regressor: Any) -> bytes:
+        pipe.send("rendering")
         try:
-            version, state, request, max_bytes = conn.recv()
-        except EOFError:
+            return render(regressor, map_grid(spec.workspace, request), request)
+        finally:
+            pipe.send("rendered")
+            trim_heap()  # a million-cell grid's temporaries would otherwise stay resident
+
+    session: Any = zenoh.open(zenoh_config(spec.zenoh))
+    retiring = _Retiring(pipe)
+    renders = HeavyRenders(spec.limits, model.newest, rendering, on_stopped=retiring.stopped)
+    answering = _Answering(spec, renders, pipe, retiring.retired)
+    try:
+        retiring.queryable = session.declare_queryable(spec.key, answering.on_query)
+        pipe.send("declared", str(session.info.zid()))
+        pipe.read()
+        retiring.end()
+    finally:
+        answering.close()
+        session.close()
+    logging.shutdown()
+    # A render past the timeout may still run on its thread: interpreter shutdown under it aborts the
+    # process (torch's threads), so the child ends here, its session closed.
+    os._exit(0)
+
+
+class _Retiring:
+    """The child's last steps: stop answering (the daemon answers from then on), then undeclare, then end.
+
+    The queryable stays declared for `RETIRE_GRACE_S`, dropping every query unanswered (zenoh ends each
+    at once, and the daemon has answered it), before it is undeclared, and the session stays open as
+    long again after. Still, measured with zenoh 1.10.2, a client's first query after the child's
+    process ends can wait out its whole timeout for the gone session (the daemon's reply comes at once;
+    zenoh's `Timeout` follows): the kind of stale route of eclipse-zenoh/zenoh#2454. It happens once a
+    restart, that is after a render stopped past `map_timeout_s`.
+    """
+
+    def __init__(self, pipe: _Pipe) -> None:
+        self._pipe = pipe
+        self._lock = threading.Lock()
+        self.queryable: Any = None
+        self.retired = threading.Event()
+
+    def retire(self) -> None:
+        """Answer no more queries and tell the daemon (once; from any thread)."""
+        with self._lock:
+            first = not self.retired.is_set()
+            self.retired.set()
+        if first:
+            self._pipe.send("retired")
+
+    def stopped(self) -> None:
+        """A render was stopped past the timeout: retire, and ask the daemon for a new child."""
+        self.retire()
+        self._pipe.send("stopped")
+
+    def end(self) -> None:
+        """After the daemon closed the pipe: retire, wait, undeclare, wait (the session closes next)."""
+        self.retire()
+        time.sleep(RETIRE_GRACE_S)
+        if self.queryable is not None:
+            self.queryable.undeclare()
+        time.sleep(RETIRE_GRACE_S)
+
+
+class _Answering:
+    """The child's queryable: heavy grids on threads of its own; everything else is the daemon's."""
+
+    def __init__(
+        self, spec: RendererSpec, renders: HeavyRenders, pipe: _Pipe, retired: threading.Event
+    ) -> None:
+        self._spec = spec
+        self._retired = retired
+        self._renders = renders
+        self._pipe = pipe
+        self._pool = concurrent.futures.ThreadPoolExecutor(QUERY_THREADS, thread_name_prefix="map query")
+        self._pending = threading.BoundedSemaphore(PENDING_QUERIES)
+
+    def on_query(self, query: Any) -> None:
+        """Zenoh's thread: take the query if it is ours (else drop it unanswered), answer it on a thread."""
+        request = self._ours(query)
+        if request is None:
+            query.drop()
+            return
+        if not self._pending.acquire(blocking=False):
+            query.reply_err(f"busy: {PENDING_QUERIES} large map queries are waiting: ask again".encode())
+            query.drop()
             return
         try:
-            if state is not None:
-                model = (version, load_state(state))
-            if model[0] != version:
-                raise ValueError(f"posterior version {version} was not sent to the renderer")
-            body = render(model[1], map_grid(workspace, request), request)
-            check_size(len(body), MapLimits(max_bytes=max_bytes))
-        except MapLimitError as exc:
-            conn.send(("refused", str(exc)))
-        except Exception as exc:  # a bad posterior or a failed prediction fails this query, not the child
-            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
-        else:
-            conn.send(("ok", ""))
-            conn.send_bytes(body)
-            del body
-        trim_heap()  # a million-cell grid's temporaries would otherwise stay resident
+            self._pool.submit(self._respond, query, request)
+        except RuntimeError:  # closing
+            self._pending.release()
+            query.drop()
+
+    def _ours(self, query: Any) -> MapRequest | None:
+        if not self._pipe.go.is_set() or self._retired.is_set():
+            return None  # before the daemon handed heavy grids over, or after it took them back
+        payload = query.payload
+        if payload is not None and len(payload) > MAX_QUERY_PAYLOAD:
+            return None  # the daemon refuses it
+        try:
+            request = parse_selector(str(query.parameters))
+        except MapSelectorError:
+            return None  # the daemon names the parameter
+        return request if renders_in_child(request, self._spec.limits) else None
+
+    def _respond(self, query: Any, request: MapRequest) -> None:
+        def reply(body: bytes | None, error: MapQueryError | None) -> None:
+            if body is not None:
+                query.reply(self._spec.key, body)
+                self._pipe.send("answered", True)
+            else:
+                query.reply_err(str(error).encode())
+                self._pipe.send("answered", False)
+            query.drop()
+
+        try:
+            self._renders.serve(request, reply)
+        except Exception:  # a failing answer must not end the thread
+            logger.exception("map query failed")
+        finally:
+            self._pending.release()
+
+    def close(self) -> None:
+        """Stop taking queries (a reply in flight finishes on its own)."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+# -- the daemon's side --------------------------------------------------------------------------------
 
 
 class MapRenderer:
-    """`render(state, version, request, limits)` in the child process; blocking, one render at a time.
+    """The daemon's side: starts the child, hands it the newest posterior, knows whether it serves.
 
-    The child is started at the first render, from a thread of its own that lives as long as the child
-    (the kernel's parent-death signal follows the starting thread, and a query's may end). Its start-up
-    (imports) counts against the query's `map_timeout_s`; a start that takes longer is not killed, so
-    the next query finds it ready.
+    `start()` (at the first heavy query) starts the child from a keeper thread that lives as long as the
+    child (the kernel's parent-death signal follows the starting thread) and serves its pipe. `serving`
+    is True from the child's `declared` to its end: then the daemon declines heavy grids.
     """
 
-    def __init__(self, workspace: Workspace, log_level: str = "WARNING", log_format: str = "text") -> None:
-        self.workspace = workspace
-        self._setup = (log_level, log_format)
+    def __init__(self, spec: RendererSpec, newest: Callable[[], Posterior | None]) -> None:
+        self.spec = spec
+        self._newest = newest
         self._lock = threading.Lock()
+        self._keeper: threading.Thread | None = None
         self._process: BaseProcess | None = None
-        self._conn: Connection | None = None
-        self._ready = False
-        self._sent_version: int | None = None
-        self._keeper_stop = threading.Event()
-        self._closed = False
+        self._serving = False
+        self._closed = threading.Event()
+        self.zid: str | None = None
+        """The child's zenoh session id (its replies carry it)."""
         self.renders = 0
+        """Heavy queries the child answered with a grid."""
+        self.refused = 0
+        """Heavy queries the child refused (busy, a bound, no map yet)."""
         self.stopped = 0
-        """Renders stopped past the timeout (the child killed)."""
+        """Renders stopped past the timeout (the child ended and another started)."""
+
+    @property
+    def serving(self) -> bool:
+        """The child's session answers heavy grids now."""
+        return self._serving
+
+    @property
+    def closed(self) -> bool:
+        """`close` was called: no child starts again."""
+        return self._closed.is_set()
 
     @property
     def pid(self) -> int | None:
-        """The child's pid, None before the first heavy render."""
-        return None if self._process is None else self._process.pid
+        """The child's pid, None while none runs."""
+        process = self._process
+        return None if process is None else process.pid
 
-    def render(self, state: bytes, version: int, request: MapRequest, limits: MapLimits) -> bytes:
-        """The reply's bytes; MapLimitError past a bound, MapRenderError when the child fails."""
-        deadline = time.monotonic() + limits.timeout_s
+    def start(self) -> None:
+        """Start the child if none runs (returns at once; `serving` turns True when it is ready)."""
         with self._lock:
-            try:
-                conn = self._started(deadline, limits)
-                conn.send(
-                    (version, None if version == self._sent_version else state, request, limits.max_bytes)
-                )
-                self._sent_version = version
-                if not conn.poll(max(0.0, deadline - time.monotonic())):
-                    self._stop()
-                    self.stopped += 1
-                    self._start()  # warm again for the next query: its imports take seconds
-                    raise MapLimitError(
-                        f"map render took over zenoh.map_timeout_s = {limits.timeout_s:g} s: stopped;"
-                        " ask for a smaller res or a bbox"
-                    )
-                kind, detail = conn.recv()
-                if kind == "ok":
-                    self.renders += 1
-                    return conn.recv_bytes()
-            except (EOFError, OSError) as exc:  # OSError too when `close` shut the pipe under us
-                self._stop()
-                if self._closed:
-                    raise MapRenderError("the map renderer is closed: the daemon is stopping") from None
-                raise MapRenderError(f"the map renderer died ({type(exc).__name__}): ask again") from None
-        if kind == "refused":
-            raise MapLimitError(detail)
-        raise MapRenderError(f"map render failed: {detail}")
+            if self._closed.is_set() or self._keeper is not None:
+                return
+            self._keeper = threading.Thread(target=self._keep, name="map renderer", daemon=True)
+            self._keeper.start()
 
-    def _started(self, deadline: float, limits: MapLimits) -> Connection:
-        """The pipe to a ready child, started now if there is none."""
-        if self._closed:
-            raise MapRenderError("the map renderer is closed: the daemon is stopping")
-        if self._process is None or not self._process.is_alive():
-            self._start()
-        conn = self._conn  # a local: `close` (from another thread) may clear the attribute meanwhile
-        if conn is None:
-            raise MapRenderError("the map renderer is closed: the daemon is stopping")
-        if not self._ready:
-            if not conn.poll(max(0.0, deadline - time.monotonic())):
-                raise MapLimitError(
-                    f"the map renderer is still starting after zenoh.map_timeout_s = {limits.timeout_s:g} s:"
-                    " ask again"
-                )
-            conn.recv()  # ("ready", "")
-            self._ready = True
-        return conn
+    def _keep(self) -> None:
+        """Run children while each ends by a stopped render (the next at once: its imports take seconds).
 
-    def _start(self) -> None:
+        A child that died or was closed is not restarted here (the next heavy query starts one).
+        """
+        try:
+            while not self._closed.is_set():
+                if self._run_one() != "stopped":
+                    return
+        finally:
+            with self._lock:
+                self._keeper = None
+
+    def _run_one(self) -> str:
         import multiprocessing
 
         ours, theirs = multiprocessing.get_context("spawn").Pipe()
-        process = spawn_process(_serve, (theirs, self.workspace), setup_for("missiond-map", *self._setup))
-        started, stop = threading.Event(), threading.Event()
-
-        def keeper() -> None:  # the kernel's parent of the child: it lives until the child is stopped
-            process.start()
-            started.set()
-            stop.wait()
-
-        threading.Thread(target=keeper, name="map renderer", daemon=True).start()
-        started.wait()
+        process = spawn_process(
+            _serve, (theirs, self.spec), setup_for("missiond-map", self.spec.log_level, self.spec.log_format)
+        )
+        process.start()
         theirs.close()
-        self._process, self._conn, self._ready, self._sent_version = process, ours, False, None
-        self._keeper_stop = stop
+        self._process = process
         logger.info("map renderer started (pid %s)", process.pid)
-
-    def _stop(self) -> None:
-        process, conn = self._process, self._conn
-        self._process, self._conn, self._ready, self._sent_version = None, None, False, None
-        self._keeper_stop.set()
-        if conn is not None:
-            conn.close()
-        if process is not None:
-            process.kill()  # mid-render: nothing of it is worth keeping
+        try:
+            return self._serve_pipe(ours, process)
+        finally:
+            ours.close()  # the child's main thread sees the end and closes its session
             process.join(STOP_TIMEOUT_S)
+            if process.is_alive():
+                process.kill()
+                process.join(STOP_TIMEOUT_S)
+            self._serving, self._process, self.zid = False, None, None  # only once it is gone
+
+    def _serve_pipe(self, conn: Connection, process: BaseProcess) -> str:
+        """Until the child stops, dies or the renderer closes: `stopped`, `died` or `closed`."""
+        rendering_since: float | None = None
+        while True:
+            if self._closed.is_set():
+                return "closed"
+            try:
+                if not conn.poll(POLL_S):
+                    limit_s = self.spec.limits.timeout_s + STOP_GRACE_S
+                    if rendering_since is not None and time.monotonic() - rendering_since > limit_s:
+                        logger.warning("map renderer did not stop its render: killed")
+                        self.stopped += 1
+                        return "stopped"
+                    if not process.is_alive():
+                        return "died"
+                    continue
+                kind, *rest = conn.recv()
+                if kind == "declared":
+                    self.zid, self._serving = str(rest[0]), True
+                    conn.send(("go",))  # after `serving`: a query in between gets no reply, never two
+                elif kind == "newest":
+                    self._send_newest(conn, int(rest[0]))
+                elif kind == "rendering":
+                    rendering_since = time.monotonic()
+                elif kind == "retired":
+                    self._serving = False  # the child takes no more queries: the daemon answers again
+                elif kind == "rendered":
+                    rendering_since = None
+                elif kind == "answered":
+                    if rest[0]:
+                        self.renders += 1
+                    else:
+                        self.refused += 1
+                elif kind == "stopped":
+                    self.stopped += 1
+                    return "stopped"
+            except (EOFError, OSError):
+                return "died"
+
+    def _send_newest(self, conn: Connection, have: int) -> None:
+        posterior = self._newest()
+        if posterior is None:
+            conn.send(("none",))
+        elif posterior.version == have:
+            conn.send(("same", have))
+        else:
+            conn.send(("posterior", posterior.version))
+            conn.send_bytes(posterior.state)
 
     def close(self) -> None:
-        """Stop the child (a render in flight ends with MapRenderError); no child is started after."""
-        self._closed = True
-        self._stop()
+        """End the child (its session closes) and start none after; bounded by STOP_TIMEOUT_S twice."""
+        self._closed.set()
+        keeper = self._keeper
+        if keeper is not None:
+            keeper.join(POLL_S + 2 * STOP_TIMEOUT_S)

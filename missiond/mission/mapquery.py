@@ -12,10 +12,11 @@ Parameters are separated by `;` (zenoh's form) or `&`. Anything else is a `MapSe
 parameter, which the bus answers with `reply_err`.
 
 Replies are bounded (`zenoh.map_*`, `MapLimits`): a reply over `map_max_bytes` is refused, before
-predicting when its least size is already over; grids of more than `map_heavy_cells` cells are predicted
-and encoded in a child process (`map_render.MapRenderer`), off the daemon's GIL, one at a time (a query
-for another heavy grid meanwhile is refused as busy, up to two for the same grid wait for it), and
-stopped past `map_timeout_s`. Each refusal is a `MapLimitError` naming the option.
+predicting when its least size is already over. Grids of more than `map_heavy_cells` cells are answered
+by the map renderer's process on its own zenoh session (`map_render`): the daemon declines them, so their
+bytes never pass through the daemon's process or hold its GIL. There, one renders at a time (a query for
+another heavy grid meanwhile is refused as busy, up to two for the same grid wait for it), and a render
+past `map_timeout_s` is stopped. Each refusal is a `MapLimitError` naming the option.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import io
 import json
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
@@ -45,10 +46,6 @@ LAYERS: tuple[Layer, ...] = ("mean", "var", "entropy")
 MAX_SELECTOR = 512
 RENDER_WAIT_S = 5.0
 RES_RANGE = (2, 1000)
-MAX_JOINERS = 2
-"""Queries that wait for the same heavy grid at most: the bus's other threads stay free for small ones."""
-JOIN_MARGIN_S = 5.0
-"""Seconds past `map_timeout_s` a query waits for the same grid's render (the renderer stops it by then)."""
 
 
 class MapQueryError(MissiondError):
@@ -225,29 +222,27 @@ def check_size(size_bytes: int, limits: MapLimits, *, least: bool = False) -> No
         )
 
 
+def renders_in_child(request: MapRequest, limits: MapLimits) -> bool:
+    """A heavy grid within `map_max_bytes` at least: the map renderer's session answers it.
+
+    The daemon and the renderer both decide by this (the same selector, the same limits), so exactly
+    one of them replies to each query.
+    """
+    heavy = request.res * request.res > limits.heavy_cells
+    return heavy and least_bytes(request) <= limits.max_bytes
+
+
 def describe(request: MapRequest) -> str:
     """A short name of a request, for messages."""
     layers = "all" if request.layers == LAYERS else ",".join(request.layers)
     return f"res={request.res} layer={layers} format={request.format}"
 
 
-@dataclass
-class _HeavyRender:
-    """One heavy render in flight: the queries for the same grid wait on `done`."""
-
-    request: MapRequest
-    version: int
-    done: threading.Event = field(default_factory=threading.Event)
-    body: bytes | None = None
-    error: MapQueryError | None = None
-    joiners: int = 0
-
-
 class MapServer:
     """Answers map requests from a model; the grids (and their free masks) are cached per selector.
 
-    `answer` is the query's entry point: it applies the `MapLimits`, renders small grids here (`render`,
-    cached per posterior) and heavy ones in the child process, one at a time.
+    `declines` says which queries the map renderer's session answers (heavy grids); `answer` applies the
+    `MapLimits` to the rest and renders them here (`render`, cached per posterior).
     """
 
     def __init__(
@@ -270,18 +265,11 @@ class MapServer:
         """Renders in progress: one prediction per selector and posterior, however many ask at once."""
         self._previous: dict[MapRequest, bytes] = {}
         """The last render of each selector from an older posterior: the answer while the new one renders."""
-        self._heavy: _HeavyRender | None = None
-        self._heavy_kept: tuple[MapRequest, int, bytes] | None = None
-        """The last heavy reply, for the same query again on the same posterior (dropped on the next)."""
         self.refused = 0
 
     @property
-    def renderer(self) -> MapRenderer:
-        """The child process of heavy renders (started at the first heavy query)."""
-        if self._renderer is None:
-            from missiond.mission.map_render import MapRenderer
-
-            self._renderer = MapRenderer(self.workspace)
+    def renderer(self) -> MapRenderer | None:
+        """The child process that answers heavy grids (None: they are refused here)."""
         return self._renderer
 
     def close(self) -> None:
@@ -289,63 +277,40 @@ class MapServer:
         if self._renderer is not None:
             self._renderer.close()
 
+    def declines(self, request: MapRequest) -> bool:
+        """True when the renderer's own session answers this query (the daemon then sends no reply).
+
+        A heavy grid whose least size is within `map_max_bytes`, while the renderer serves. A heavy grid
+        before that starts the renderer (the query is then refused as starting, by `answer`).
+        """
+        if not renders_in_child(request, self.limits) or self._renderer is None:
+            return False
+        if self._renderer.serving:
+            return True
+        self._renderer.start()
+        return False
+
     def answer(self, posterior: Posterior, request: MapRequest) -> bytes:
         """The reply to a `map` query on `posterior`; MapLimitError past one of the `MapLimits`."""
         try:
             check_size(least_bytes(request), self.limits, least=True)
             if request.res * request.res > self.limits.heavy_cells:
-                body = self._render_heavy(posterior, request)
-            else:
-                body = self.render(posterior.model, request, posterior.version)
+                raise self._not_serving()
+            body = self.render(posterior.model, request, posterior.version)
             check_size(len(body), self.limits)
         except MapLimitError:
             self.refused += 1
             raise
         return body
 
-    def waiting_for_heavy(self) -> int:
-        """Queries waiting for the heavy render in flight (0 when none renders)."""
-        with self._lock:
-            return 0 if self._heavy is None else self._heavy.joiners
-
-    def _render_heavy(self, posterior: Posterior, request: MapRequest) -> bytes:
-        """One heavy render at a time: the same grid joins it (MAX_JOINERS at most), others are busy."""
-        with self._lock:
-            kept = self._heavy_kept
-            if kept is not None and kept[1] != posterior.version:
-                kept = self._heavy_kept = None  # a newer posterior: the old reply's memory goes
-            if kept is not None and kept[0] == request:
-                return kept[2]
-            job, mine = self._heavy, self._heavy is None
-            if job is None:
-                job = self._heavy = _HeavyRender(request, posterior.version)
-            elif job.request == request and job.joiners < MAX_JOINERS:
-                job.joiners += 1
-            else:
-                raise MapLimitError(
-                    f"busy: a {describe(job.request)} map is rendering (one grid over"
-                    f" zenoh.map_heavy_cells = {self.limits.heavy_cells:,} cells at a time): ask again"
-                )
-        if mine:
-            self._run_heavy(job, posterior)
-        elif not job.done.wait(self.limits.timeout_s + JOIN_MARGIN_S):
-            raise MapLimitError(f"map render took over zenoh.map_timeout_s = {self.limits.timeout_s:g} s")
-        if job.error is not None:
-            raise job.error
-        assert job.body is not None
-        return job.body
-
-    def _run_heavy(self, job: _HeavyRender, posterior: Posterior) -> None:
-        try:
-            job.body = self.renderer.render(posterior.state, posterior.version, job.request, self.limits)
-        except MapQueryError as exc:
-            job.error = exc
-        finally:
-            with self._lock:
-                self._heavy = None
-                if job.body is not None:
-                    self._heavy_kept = (job.request, job.version, job.body)
-            job.done.set()
+    def _not_serving(self) -> MapLimitError:
+        """Why a heavy grid is refused here (the renderer's session answers them once it serves)."""
+        over = f"grids over zenoh.map_heavy_cells = {self.limits.heavy_cells:,} cells"
+        if self._renderer is None:
+            return MapLimitError(f"{over} are answered by the map renderer, and none runs here")
+        if self._renderer.closed:
+            return MapLimitError("the map renderer is closed: the daemon is stopping")
+        return MapLimitError(f"the map renderer (it answers {over}) is starting: ask again in a few seconds")
 
     def grid_for(self, request: MapRequest) -> MapGrid:
         """The (cached) grid of a request."""

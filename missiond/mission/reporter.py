@@ -83,6 +83,8 @@ class Reporter:
             selector = parse_selector(request.parameters)
         except MapSelectorError as exc:
             raise QueryRejectedError(str(exc)) from None
+        if self.map_server.declines(selector):
+            return None  # a large grid: the map renderer's own session answers it (map_render.py)
         belief = self.mapper.belief
         if belief is None:
             raise QueryRejectedError("no map yet: the first GP update has not been learned")

@@ -39,6 +39,7 @@ from missiond.mission.gcs_report import GcsReport
 from missiond.mission.ingest import Ingest
 from missiond.mission.initial_survey import SurveyPlan, initial_route
 from missiond.mission.lag import LagMonitor
+from missiond.mission.map_render import MapRenderer, RendererSpec, renderer_endpoints
 from missiond.mission.mapper import Belief, Mapper
 from missiond.mission.mapquery import MapLimits, MapServer
 from missiond.mission.operator import command_desk, obey_gcs
@@ -170,7 +171,21 @@ class MissionRunner:
         ingest = self._ingest(bus, mapper)
         shared = self._fleet_samples(bus, ingest, mapper)
         self.aggregator.ignored = lambda: dict(ingest.ignored)
-        map_server = MapServer(self.workspace, limits=MapLimits.of(config.zenoh))
+        map_server = MapServer(
+            self.workspace,
+            limits=MapLimits.of(config.zenoh),
+            renderer=MapRenderer(
+                RendererSpec(
+                    self.workspace,
+                    MapLimits.of(config.zenoh),
+                    renderer_endpoints(config.zenoh),
+                    self.keys.map,
+                    config.logging.level,
+                    config.logging.format,
+                ),
+                newest=lambda: mapper.belief,  # handed over its pipe, never the public bus
+            ),
+        )
         stack.callback(map_server.close)  # its renderer's process, if a large grid started it
         reporter = Reporter(
             bus,

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
 from missiond.gp import ExactGP, Regressor
-from missiond.mission.map_render import MapRenderer, MapRenderError
+from missiond.mission.map_render import HeavyRenders, MapRenderer, RendererSpec, renderer_endpoints
 from missiond.mission.mapquery import (
     MapLimitError,
     MapLimits,
@@ -27,6 +27,7 @@ from missiond.mission.mapquery import (
     map_grid,
     parse_selector,
     predict_layers,
+    renders_in_child,
 )
 from missiond.mission.reporter import Reporter
 from missiond.mission.status import MissionStatus
@@ -68,20 +69,6 @@ def _arrays(payload: bytes) -> dict[str, NDArray[Any]]:
 
 def _mean(payload: bytes) -> float:
     return float(np.nanmean(_arrays(payload)["mean"]))
-
-
-class _GatedRenderer(MapRenderer):
-    """The real renderer, held at the door of each render until the test opens it."""
-
-    def __init__(self) -> None:
-        super().__init__(WORKSPACE)
-        self.entered = threading.Event()
-        self.gate = threading.Event()
-
-    def render(self, state: bytes, version: int, request: MapRequest, limits: MapLimits) -> bytes:
-        self.entered.set()
-        assert self.gate.wait(WAIT_S)
-        return super().render(state, version, request, limits)
 
 
 def test_new_posterior_is_rendered_off_the_query_path() -> None:
@@ -165,131 +152,258 @@ def test_a_reply_over_map_max_bytes_is_refused_naming_the_option() -> None:
     assert 0.0 < _mean(small) < 2.5
 
 
-def test_a_heavy_grid_is_rendered_in_the_child_as_it_would_be_here() -> None:
-    """A grid over map_heavy_cells comes from the renderer's process, the same arrays as a local render."""
-    server = MapServer(WORKSPACE, limits=MapLimits(heavy_cells=100, timeout_s=WAIT_S))
-    try:
-        posterior = _posterior(2.0, 3)
-        request = MapRequest(res=30)
-        served = _arrays(server.answer(posterior, request))
-        assert server.renderer.renders == 1
-        local = _arrays(MapServer(WORKSPACE).render(posterior.model, request))
-        assert sorted(served) == sorted(local)
-        for name, array in local.items():
-            np.testing.assert_allclose(served[name], array, rtol=1e-12, atol=1e-12)
-        assert server.answer(posterior, request) is server.answer(posterior, request)  # kept
-        assert server.renderer.renders == 1
-    finally:
-        server.close()
+class _Gate:
+    """A render function held at its door until the test opens it (HeavyRenders' real logic around it)."""
+
+    def __init__(self, body: bytes = b"grid") -> None:
+        self.body = body
+        self.entered = threading.Event()
+        self.gate = threading.Event()
+        self.calls = 0
+
+    def __call__(self, request: MapRequest, model: Any) -> bytes:
+        self.calls += 1
+        self.entered.set()
+        self.gate.wait(WAIT_S)
+        return self.body
+
+
+class _Replies:
+    """What `HeavyRenders.serve` answered, per thread."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.got: list[tuple[bytes | None, str]] = []
+
+    def reply(self, body: bytes | None, error: Exception | None) -> None:
+        with self.lock:
+            self.got.append((body, "" if error is None else str(error)))
+
+    def serve_in_thread(self, renders: HeavyRenders, request: MapRequest) -> threading.Thread:
+        thread = threading.Thread(target=renders.serve, args=(request, self.reply))
+        thread.start()
+        return thread
+
+
+def _wait_until(predicate: Any) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not predicate():
+        assert time.monotonic() < deadline, "the condition never held"
+        time.sleep(0.01)
 
 
 def test_one_heavy_render_at_a_time_another_grid_is_busy_the_same_waits() -> None:
     """While a heavy grid renders, another is refused as busy; the same one waits (two at most), shared."""
-    renderer = _GatedRenderer()
-    server = MapServer(WORKSPACE, limits=MapLimits(heavy_cells=100, timeout_s=WAIT_S), renderer=renderer)
-    posterior = _posterior(2.0, 1)
+    gate = _Gate()
+    renders = HeavyRenders(MapLimits(heavy_cells=100, timeout_s=WAIT_S), lambda: (1, None), gate)
+    replies = _Replies()
     request = MapRequest(res=30, layers=("mean",))
-    replies: list[bytes] = []
-    try:
-        first = threading.Thread(target=lambda: replies.append(server.answer(posterior, request)))
-        first.start()
-        assert renderer.entered.wait(WAIT_S)
-        with pytest.raises(MapLimitError, match=r"busy: a res=30 layer=mean format=npz map is rendering"):
-            server.answer(posterior, MapRequest(res=31))
-        same = [
-            threading.Thread(target=lambda: replies.append(server.answer(posterior, request)))
-            for _ in range(2)
-        ]
-        for thread in same:
-            thread.start()
-        deadline = time.monotonic() + WAIT_S
-        while server.waiting_for_heavy() < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        with pytest.raises(MapLimitError, match="busy"):  # a third would hold another thread of the bus
-            server.answer(posterior, request)
-        renderer.gate.set()
-        for thread in [first, *same]:
-            thread.join(WAIT_S)
-        assert len(replies) == 3
-        assert replies[0] is replies[1] is replies[2]
-        assert renderer.renders == 1
-        assert 1.0 < _mean(replies[0]) < 3.5
-        assert len(server.answer(posterior, MapRequest(res=31))) > 0  # free again: the other grid renders
-    finally:
-        renderer.gate.set()
-        server.close()
+    first = replies.serve_in_thread(renders, request)
+    assert gate.entered.wait(WAIT_S)
+    renders.serve(MapRequest(res=31), replies.reply)
+    assert replies.got == [(None, replies.got[0][1])]
+    assert replies.got[0][1].startswith("busy: a res=30 layer=mean format=npz map is rendering")
+    same = [replies.serve_in_thread(renders, request) for _ in range(2)]
+    _wait_until(lambda: renders.waiting() == 3)
+    renders.serve(request, replies.reply)  # a third would hold another thread
+    assert replies.got[-1][0] is None
+    assert replies.got[-1][1].startswith("busy")
+    gate.gate.set()
+    for thread in [first, *same]:
+        thread.join(WAIT_S)
+    assert [body for body, _ in replies.got[2:]] == [b"grid"] * 3
+    assert gate.calls == 1
+    renders.serve(request, replies.reply)  # the same grid on the same posterior: kept
+    assert replies.got[-1] == (b"grid", "")
+    assert gate.calls == 1
+    renders.serve(MapRequest(res=31), replies.reply)  # free again: the other grid renders
+    assert replies.got[-1] == (b"grid", "")
+    assert gate.calls == 2
 
 
-def test_a_render_past_map_timeout_s_is_stopped_and_the_next_one_works() -> None:
-    """A million-cell render with a 0.5 s bound is stopped (its process killed, another started at once);
-    the next query renders; a closed renderer refuses."""
-    renderer = MapRenderer(WORKSPACE)
-    posterior = _posterior(2.0, 1)
-    try:
-        renderer.render(posterior.state, 1, MapRequest(res=10), MapLimits(timeout_s=WAIT_S))  # started
-        first = renderer.pid
-        with pytest.raises(MapLimitError, match=r"over zenoh.map_timeout_s = 0.5 s: stopped"):
-            renderer.render(posterior.state, 1, MapRequest(res=1000), MapLimits(timeout_s=0.5))
-        assert renderer.stopped == 1
-        assert renderer.pid not in (None, first)
-        body = renderer.render(posterior.state, 1, MapRequest(res=12), MapLimits(timeout_s=WAIT_S))
-        assert _arrays(body)["mean"].shape == (12, 12)
-    finally:
-        renderer.close()
-    with pytest.raises(MapRenderError, match="closed"):
-        renderer.render(posterior.state, 1, MapRequest(res=12), MapLimits(timeout_s=WAIT_S))
-
-
-@pytest.mark.network
-async def test_the_map_key_answers_limits_with_reply_err_and_never_blocks_zenoh() -> None:
-    """Over zenoh: past map_max_bytes a reply_err names the option; status is served during a render."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    keys = VehicleKeys("missiond", "usv1")
-    renderer = _GatedRenderer()
-    server = MapServer(
-        WORKSPACE, limits=MapLimits(max_bytes=200_000, heavy_cells=100, timeout_s=WAIT_S), renderer=renderer
+def test_a_render_past_map_timeout_s_is_refused_to_every_waiter_then_the_child_ends() -> None:
+    """Past the bound each waiter gets the refusal naming it; `on_stopped` runs once, after the last
+    reply; later queries are refused until the child is replaced."""
+    gate = _Gate()
+    stopped: list[int] = []
+    replies = _Replies()
+    renders = HeavyRenders(
+        MapLimits(heavy_cells=100, timeout_s=0.2),
+        lambda: (1, None),
+        gate,
+        on_stopped=lambda: stopped.append(len(replies.got)),
     )
-    posterior = _posterior(2.0, 1)
-    mapper = cast(Any, type("WithBelief", (), {"belief": posterior})())
+    request = MapRequest(res=30)
+    threads = [replies.serve_in_thread(renders, request)]
+    assert gate.entered.wait(WAIT_S)
+    threads.append(replies.serve_in_thread(renders, request))
+    for thread in threads:
+        thread.join(WAIT_S)
+    assert [body for body, _ in replies.got] == [None, None]
+    assert all("over zenoh.map_timeout_s = 0.2 s: stopped" in why for _, why in replies.got)
+    assert stopped == [2]
+    renders.serve(MapRequest(res=12), replies.reply)
+    assert "restarting after a render past zenoh.map_timeout_s" in replies.got[-1][1]
+    gate.gate.set()
+    assert gate.calls == 1
 
+
+def test_the_daemon_declines_heavy_grids_only_while_the_renderer_serves() -> None:
+    """Without a renderer a heavy grid is refused naming the option; the least size is the daemon's."""
+    posterior = _posterior(2.0, 1)
+    alone = MapServer(WORKSPACE, limits=MapLimits(heavy_cells=100))
+    assert not alone.declines(MapRequest(res=30))
+    with pytest.raises(
+        MapLimitError, match=r"over zenoh\.map_heavy_cells = 100 cells are answered by the map"
+    ):
+        alone.answer(posterior, MapRequest(res=30))
+    assert not alone.declines(MapRequest(res=10))  # 100 cells: not over
+    limits = MapLimits(max_bytes=10_000, heavy_cells=100)
+    assert not renders_in_child(MapRequest(res=100), limits)  # least size over: the daemon refuses it
+    assert renders_in_child(MapRequest(res=11, layers=("mean",), format="json"), limits)
+
+
+def _renderer_server(endpoint: str, limits: MapLimits, belief: Any) -> tuple[MapServer, MapRenderer]:
+    spec = RendererSpec(WORKSPACE, limits, renderer_endpoints(ZenohOptions(listen=[endpoint])), KEYS.map)
+    renderer = MapRenderer(spec, newest=lambda: belief.belief)
+    return MapServer(WORKSPACE, limits=limits, renderer=renderer), renderer
+
+
+KEYS = VehicleKeys("missiond", "usv1")
+NO_MAP = b"no map yet: the first GP update has not been learned"
+
+
+def _reporter(bus: ZenohBus, server: MapServer, mapper: Any) -> Reporter:
     async def save_progress(progress: dict[str, Any]) -> None:
         """Nothing to save."""
 
+    reporter = Reporter(
+        bus,
+        KEYS,
+        MissionStatus("usv1"),
+        mapper,
+        server,
+        refresh=lambda: None,
+        healthy=lambda: True,
+        save_progress=save_progress,
+        figures=lambda: None,
+    )
+    reporter.snapshot = b'{"phase": "mapping"}'
+    reporter.serve(None)
+    return reporter
+
+
+def _ask(client: ZenohBus, selector: str, timeout_s: float = WAIT_S) -> list[tuple[bool, bytes, str]]:
+    """(ok, payload, replier's zenoh id) of every reply to a `get` (zenoh's own `Timeout` has none)."""
+    got = []
+    for reply in client.session.get(selector, timeout=timeout_s):
+        result: Any = reply.ok if reply.ok is not None else reply.err
+        replier: Any = reply.replier_id  # the replying entity: its session's zid and its own id
+        got.append((reply.ok is not None, result.payload.to_bytes(), str(getattr(replier, "zid", None))))
+    return got
+
+
+async def _once_served(
+    client: ZenohBus, renderer: MapRenderer, selector: str
+) -> list[tuple[bool, bytes, str]]:
+    """Ask `selector` until the renderer's session answers it (it starts, then the client reaches it).
+
+    A query in the instant of a handover may get no reply, or (after a restart, zenoh 1.10) zenoh's own
+    `Timeout` as well as the daemon's: each try waits 10 s at most.
+    """
+    deadline = time.monotonic() + WAIT_S
+    while True:
+        got = await asyncio.to_thread(_ask, client, selector, 10.0)
+        if got and got[0][2] == renderer.zid:
+            return got
+        assert time.monotonic() < deadline, f"the renderer never answered {selector}: {got}"
+        await asyncio.sleep(0.2)
+
+
+@pytest.mark.network
+async def test_a_heavy_grid_comes_from_the_renderers_session_byte_for_byte_the_light_path() -> None:
+    """Over zenoh: one reply, from the renderer's session (not the daemon's), equal to the daemon's own
+    render of the same grid; small grids and refusals stay the daemon's; both bounds refused by name."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    limits = MapLimits(max_bytes=10_000, heavy_cells=100, timeout_s=WAIT_S)
+    posterior = _posterior(2.0, 1)
+    mapper = cast(Any, type("WithBelief", (), {"belief": None})())
+    server, renderer = _renderer_server(endpoint, limits, mapper)
     try:
         async with (
             ZenohBus(ZenohOptions(listen=[endpoint])) as daemon,
             ZenohBus(ZenohOptions(listen=[], connect=[endpoint])) as client,
         ):
-            reporter = Reporter(
-                daemon,
-                keys,
-                MissionStatus("usv1"),
-                mapper,
-                server,
-                refresh=lambda: None,
-                healthy=lambda: True,
-                save_progress=save_progress,
-                figures=lambda: None,
-            )
-            reporter.snapshot = b'{"phase": "mapping"}'
-            reporter.serve(None)
+            _reporter(daemon, server, mapper)
+            daemon_id = str(daemon.session.info.zid())
             for _ in range(100):  # the peers connect asynchronously
-                if await client.get(keys.status, timeout_s=0.5):
+                if await client.get(KEYS.status, timeout_s=0.5):
                     break
-            refused = await client.query(keys.map + "?res=200;format=json", timeout_s=10.0)
-            assert [r.ok for r in refused] == [False]
-            assert b"zenoh.map_max_bytes = 200,000" in refused[0].payload
-            heavy = asyncio.ensure_future(client.query(keys.map + "?res=30;layer=mean", timeout_s=WAIT_S))
-            assert await asyncio.to_thread(renderer.entered.wait, WAIT_S)
-            assert await client.get(keys.status, timeout_s=10.0)  # zenoh's thread is not held by the map
-            busy = await client.query(keys.map + "?res=31;layer=mean", timeout_s=10.0)
-            assert [r.ok for r in busy] == [False]
-            assert b"busy" in busy[0].payload
-            renderer.gate.set()
-            replies = await heavy
-            assert [r.ok for r in replies] == [True]
-            assert _arrays(replies[0].payload)["mean"].shape == (30, 30)
-            assert parse_selector("res=30;layer=mean") == MapRequest(res=30, layers=("mean",))
+            heavy = KEYS.map + "?res=11;layer=mean;format=json"
+            first = await asyncio.to_thread(_ask, client, heavy)  # starts the renderer
+            assert first == [(False, NO_MAP, daemon_id)]
+            none_yet = await _once_served(client, renderer, heavy)
+            assert [(ok, body) for ok, body, _ in none_yet] == [
+                (False, b"no map yet: the first GP update has not been learned")
+            ]
+            mapper.belief = posterior
+            [(ok, body, who)] = await asyncio.to_thread(_ask, client, heavy)
+            assert ok
+            assert who == renderer.zid != daemon_id
+            assert body == MapServer(WORKSPACE).render(
+                posterior.model, parse_selector("res=11;layer=mean;format=json")
+            )
+            assert len(json.loads(body)["mean"]) == 11
+            [(ok, _light, who)] = await asyncio.to_thread(
+                _ask, client, KEYS.map + "?res=10;layer=mean;format=json"
+            )
+            assert ok
+            assert who == daemon_id
+            [(ok, why, who)] = await asyncio.to_thread(_ask, client, KEYS.map + "?res=200;format=json")
+            assert not ok
+            assert who == daemon_id
+            assert b"at least 840,000 bytes is over zenoh.map_max_bytes" in why
+            [(ok, why, who)] = await asyncio.to_thread(_ask, client, KEYS.map + "?res=20;format=json")
+            assert not ok
+            assert who == renderer.zid
+            assert b"bytes is over zenoh.map_max_bytes = 10,000" in why
+            [(ok, why, who)] = await asyncio.to_thread(_ask, client, KEYS.map + "?res=abc")
+            assert not ok
+            assert who == daemon_id
+            assert b"res: 'abc'" in why
+            assert renderer.renders == 1
     finally:
-        renderer.gate.set()
+        server.close()
+    assert renderer.pid is None
+
+
+@pytest.mark.network
+async def test_a_heavy_render_past_map_timeout_s_is_refused_and_the_next_renderer_answers() -> None:
+    """A million-cell JSON grid with a 0.5 s bound: the renderer's session refuses it naming the bound,
+    the child ends and another takes over, which answers the next query."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    limits = MapLimits(heavy_cells=100, timeout_s=0.5)
+    mapper = cast(Any, type("WithBelief", (), {"belief": _posterior(2.0, 1)})())
+    server, renderer = _renderer_server(endpoint, limits, mapper)
+    try:
+        async with (
+            ZenohBus(ZenohOptions(listen=[endpoint])) as daemon,
+            ZenohBus(ZenohOptions(listen=[], connect=[endpoint])) as client,
+        ):
+            _reporter(daemon, server, mapper)
+            starting = await asyncio.to_thread(_ask, client, KEYS.map + "?res=12;layer=mean")
+            assert [ok for ok, _, _ in starting] == [False]
+            assert b"the map renderer (it answers grids over zenoh.map_heavy_cells = 100" in starting[0][1]
+            small = await _once_served(client, renderer, KEYS.map + "?res=12;layer=mean")
+            assert [ok for ok, _, _ in small] == [True]
+            first = renderer.zid
+            [(ok, why, who)] = await asyncio.to_thread(_ask, client, KEYS.map + "?res=1000;format=json")
+            assert not ok
+            assert who == first
+            assert b"over zenoh.map_timeout_s = 0.5 s: stopped" in why
+            again = await _once_served(client, renderer, KEYS.map + "?res=12;layer=mean")
+            assert [ok for ok, _, _ in again] == [True]
+            assert renderer.zid != first
+            assert renderer.stopped == 1
+    finally:
         server.close()

@@ -102,6 +102,8 @@ class Boat:
     process: asyncio.subprocess.Process | None = None
     exit_codes: list[int] = field(default_factory=list)
     """Exit code of each start (-9: our SIGKILL)."""
+    starts: list[float] = field(default_factory=list)
+    """Wall time of each start: a route heard before the newest start is not the running daemon's."""
     children_left: int = 0
     """Children of a SIGKILLed daemon still alive 30 s after it (they should die with it)."""
 
@@ -166,6 +168,7 @@ def daemon_args(boat: Boat, fleet: Fleet, *, resume: bool) -> list[str]:
 
 async def start_boat(boat: Boat, fleet: Fleet, *, resume: bool = False) -> None:
     """Start the boat's daemon (a session of its own, so that cleaning up can end its whole group)."""
+    boat.starts.append(time.monotonic())
     with boat.log.open("ab") as log:
         log.write(f"--- {'missiond run --resume' if resume else 'missiond run'}\n".encode())
         log.flush()
@@ -571,7 +574,8 @@ def separation(fleet: Fleet) -> tuple[float, int, int]:
     closest, measured, in_zone = float("inf"), 0, 0
     for boat, other in itertools.permutations(fleet.boats, 2):
         for wall, waypoints in fleet.heard[boat.vehicle_id].paths:
-            gaps = _gaps(waypoints, fleet.heard[other.vehicle_id], wall)
+            since = max((t for t in other.starts if t <= wall), default=0.0)
+            gaps = _gaps(waypoints, fleet.heard[other.vehicle_id], wall, since)
             if not gaps:
                 continue
             start_m, gap_m = max(gaps, key=lambda g: g[1])
@@ -586,12 +590,17 @@ POSE_WINDOW_S = 1.0
 """Wall seconds before a plan's arrival whose poses of the other boat may be what its planner saw."""
 
 
-def _gaps(waypoints: list[list[float]], other: Heard, wall: float) -> list[tuple[float, float]]:
-    """(start's distance, route's distance) to the other boat, for each of its candidate poses."""
+def _gaps(waypoints: list[list[float]], other: Heard, wall: float, since: float) -> list[tuple[float, float]]:
+    """(start's distance, route's distance) to the other boat, for each of its candidate poses.
+
+    The other boat's route is its newest one heard since its daemon's last start (`since`): a resumed
+    daemon does not drive the route its killed predecessor planned. A boat with no pose in the window
+    (down) is no constraint: the daemons drop a boat whose liveliness is gone.
+    """
     if len(waypoints) < 2:
         return []
     route, start = LineString(waypoints), Point(waypoints[0])
-    theirs = [wp for w, wp in other.paths if w <= wall and len(wp) >= 2]
+    theirs = [wp for w, wp in other.paths if since <= w <= wall and len(wp) >= 2]
     gaps = []
     for _, x, y in (p for p in other.poses if wall - POSE_WINDOW_S <= p[0] <= wall):
         here = Point(x, y)
@@ -837,7 +846,7 @@ def dump_heard(fleet: Fleet, path: Path) -> None:
             "statuses": [[wall, {k: s.get(k) for k in keep}] for wall, s in h.statuses],
             "paths": h.paths,
             "samples": h.samples,
-            "poses": len(h.poses),
+            "poses": h.poses,
         }
         for vid, h in fleet.heard.items()
     }

@@ -90,9 +90,10 @@ class CoordinationOptions(Options):
         10.0, 0.0, 100000.0, open_low=True, doc="lengthscale of the routes' samples before the map has one"
     )
     outside_region_variance: float = option(
-        1.0,
+        0.1,
         0.0,
         1.0,
+        open_low=True,
         doc="share of the map's variance a boat counts outside its own region of the fleet's equal-area "
         "partition (1: no partition)",
     )

@@ -34,8 +34,16 @@ CONFIGS = {"synthetic": "configs/bench-synthetic.toml", "swan": "configs/bench-s
 DOC = REPO / "docs" / "benchmarks" / "fleet.md"
 SPLIT_GOAL = 1.1
 ABLATIONS = {
+    "fleet-synthetic-routes-only": "### Before the regions: routes to come only "
+    "(`fleet.outside_region_variance=1`, commit cc8236b)",
+    "fleet-swan-routes-only": "### Before the regions, Swan: routes to come only "
+    "(`fleet.outside_region_variance=1`, commit cc8236b)",
+    "fleet-synthetic-region03": "### Ablation: a milder discount outside the own region "
+    "(`--set fleet.outside_region_variance=0.3`)",
+    "fleet-synthetic-split-survey": "### Ablation: the initial survey split too, 1/K of "
+    "`mission.initial_survey_s` a boat (`--fleet-split-survey`; both rows)",
     "fleet-synthetic-goal": "### Ablation: the line on to the other boat's x* counted too "
-    "(`--set fleet.count_goal=true`)"
+    "(`--set fleet.count_goal=true`, before the regions)",
 }
 """Run directories of variants (not run by this script, not counted in its exit code), shown if present."""
 
@@ -134,8 +142,12 @@ on one lockstep clock, each with its own SITL, MAVLink link, path follower, inta
 a single-boat run, and one shared map (StreamingSGP) learning every boat's accepted samples once, every
 `gp.update_period_s`. Coordinated boats plan among the others' positions, routes not yet driven and x*
 (`missiond.planning.fleet`: the routes' samples to come lower the variance the planner scores;
-`fleet.separation_m` = 10 m around each other boat and route is an obstacle for the plan).
-Uncoordinated boats share the map only. Boat k starts 2 x separation east of the configured start.
+`fleet.separation_m` = 10 m around each other boat and route is an obstacle for the plan), and each
+explores its own region first: the free water split into K regions of equal area (a power diagram),
+the i-th boat by id taking the i-th region along the longer side, and outside its region a boat counts
+`fleet.outside_region_variance` = 0.1 of the map's variance. Uncoordinated boats share the map only.
+Boat k starts 2 x separation east of the configured start; every boat surveys
+`mission.initial_survey_s` (40 s) first.
 
 Rows: one boat with the config's whole budget (the reference); K boats splitting it (each 1/K of the
 distance and the mission time: the same total distance in 1/K of the time), coordinated and not; K

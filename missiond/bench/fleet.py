@@ -8,7 +8,8 @@ What a fleet shares, as the daemons on one router would:
 - **one map**: a single `BenchMapper` learns every boat's accepted samples, each once, every
   `gp.update_period_s` (one batch of all boats' samples: in lockstep nothing arrives late);
 - **routes** (coordinated rows): each boat plans with the others' positions, the parts of their routes
-  not driven yet and their x*, as samples to come and as zones `fleet.separation_m` wide to keep out of.
+  not driven yet and their x*, as samples to come and as zones `fleet.separation_m` wide to keep out of,
+  and explores its own region of the fleet's equal-area partition first (`fleet.outside_region_variance`).
   The uncoordinated row shares samples only: each boat plans as if it were alone on the shared map.
 
 All boats step on one `LockstepClock`, so a seed fixes every number. Boat k starts `spacing_m * k` east
@@ -17,7 +18,9 @@ of the configured start (snapped to free water); its survey, planner and sensor 
 
 Rows (`FleetSpec`): one boat with the whole budget (the reference); K boats splitting it (each boat
 `1/K` of the distance and mission time: the same total distance, in 1/K the time), coordinated or not;
-K boats with the whole budget each. Only continuous planners fly in a fleet (the RIG-tree stops to plan).
+K boats with the whole budget each. Every boat surveys `mission.initial_survey_s` first; with
+`split_survey` (`--fleet-split-survey`) a boat splitting the budget surveys 1/K of it. Only continuous
+planners fly in a fleet (the RIG-tree stops to plan).
 """
 
 from __future__ import annotations

@@ -54,6 +54,7 @@ def test_planned_routes_keep_the_separation(two_boats: tuple[Path, dict[str, Any
     if record["starts_in_zone"] == 0:  # a plan starting inside a zone may cross it to leave
         assert record["closest_route_m"] >= 8.0 - 1e-6
     assert record["closest_boats_m"] > 0.0
+    assert sorted(record["regions_each"]) == [0, 1]  # each boat explores its own half first
 
 
 def test_fleet_grid_rows_and_ids() -> None:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from shapely.errors import ShapelyError
 
 from missiond.config import MissionConfig
 from missiond.launcher import setup_for, spawn_pool
@@ -30,6 +31,9 @@ from missiond.planning.fleet import FleetPlanner, PeerRoute
 from missiond.planning.protocol import Belief
 
 logger = logging.getLogger(__name__)
+
+PEER_ERRORS = (ValueError, ArithmeticError, ShapelyError)
+"""What a plan among odd peer routes might raise (numpy's LinAlgError is a ValueError)."""
 
 _state: dict[str, Any] = {}
 """The process's planner and newest restored model: (version, model)."""
@@ -127,6 +131,13 @@ class ProcessPlanner:
             self._pool = self._start()
             self._sent_version = None
             raise PlanningError("the planner process died") from exc
+        except PEER_ERRORS as exc:
+            if not peers:
+                raise
+            # The other boats' routes are input from the network: a plan they break is a failed plan
+            # (counted, the boat drives on), never a dead replanner.
+            logger.warning("planning among %d other boats failed: %r", len(peers), exc)
+            raise PlanningError(f"planning among {len(peers)} other boats failed: {exc}") from exc
         self._sent_version = version
         return Route(waypoints, PlanInfo(**info))
 

@@ -33,7 +33,7 @@ from missiond.mission.fleet_routes import (
 from missiond.mission.mapper import Belief
 from missiond.mission.planner_process import ProcessPlanner
 from missiond.mission.status import MissionStatus
-from missiond.planning import InformativeRRTStar, RRTStarOptions, Workspace
+from missiond.planning import InformativeRRTStar, PlanningError, RRTStarOptions, Workspace
 from missiond.planning.fleet import CoordinationOptions, FleetPlanner, PeerRoute, min_separation_m
 from missiond.ports import free_tcp_port
 from missiond.vehicle.geodesy import LocalFrame
@@ -349,5 +349,9 @@ def test_the_planner_process_plans_around_the_peers_sent_with_each_request() -> 
         assert min_separation_m(route.waypoints, peer) >= config.fleet.separation_m - 0.5
         alone = planner.plan_among([], start, belief, 200.0)  # no peers: the configured planner's plan
         assert alone.waypoints.shape[0] > 1
+        broken = PeerRoute("usv3", (50.0, 50.0), np.array([[50.0, 50.0], [math.nan, 60.0]]))
+        with pytest.raises(PlanningError, match="among 1 other boats failed"):  # a failed plan, no crash
+            planner.plan_among([broken], start, belief, 200.0)
+        assert planner.plan_among([peer], start, belief, 200.0).waypoints.shape[0] > 1
     finally:
         planner.close()

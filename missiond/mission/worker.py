@@ -58,6 +58,11 @@ SETTLE_IDS = 256
 """Ids a reply lists (the newest): enough to settle any run of lost replies short of a dead link."""
 BUSY_PERIOD_S = 0.5
 """While an update runs, a sealed `busy` reply this often: a long (merged) update is not a stall."""
+MAX_UPDATE_SAMPLES = 2000
+"""Samples one update learns at most: a longer backlog is learned in several, one reply each. Measured
+(m = 280, load 15): an update's peak memory grows about 20 MB every 1,000 samples (2,000: +38 MB; 5,000:
++102; 8,000: +164) and some of it stays; its throughput is the same from 2,000 on (250-330 samples/s), so
+a worker behind still catches up, and its memory stays bounded."""
 INBOX_SIZE = 4096
 """Authentic batches queued at most (a lost one is resent by the daemon); only sealed ones get in."""
 
@@ -270,10 +275,11 @@ def _serve(spec: WorkerSpec, regressor: Any, inbox: _Inbox, put: Callable[..., N
         if not heard:  # until the daemon is heard from, say we are here (a first put may be lost)
             ready = WorkerReply(next_id, ok=True, kind="ready", pid=os.getpid(), rejected=inbox.rejected())
             put(encode_reply(ready), block=False)
-        payloads = inbox.take(READY_PERIOD_S if not heard else POLL_S)
-        if not payloads:
+        behind = bool(backlog(waiting, next_id))  # a backlog longer than one update: go on at once
+        payloads = inbox.take(0.0 if behind else READY_PERIOD_S if not heard else POLL_S)
+        if not payloads and not behind:
             continue
-        heard = True
+        heard = heard or bool(payloads)
         resent = False
         for payload in payloads:
             try:
@@ -342,20 +348,29 @@ class _Heartbeat:
                     )
 
 
-def backlog(waiting: Batches, next_id: int) -> list[int]:
-    """The consecutive ids from `next_id` that have arrived: what the next update learns."""
+def backlog(waiting: Batches, next_id: int, max_samples: int = MAX_UPDATE_SAMPLES) -> list[int]:
+    """The consecutive ids from `next_id` that have arrived: what the next update learns.
+
+    Up to `max_samples` samples, and at least one batch (a batch is never split).
+    """
     ids: list[int] = []
-    while next_id + len(ids) in waiting:
+    samples = 0
+    while (batch := waiting.get(next_id + len(ids))) is not None:
+        if ids and samples + len(batch[1]) > max_samples:
+            break
         ids.append(next_id + len(ids))
+        samples += len(batch[1])
     return ids
 
 
-def learn_backlog(regressor: Any, waiting: Batches, next_id: int) -> WorkerReply | None:
-    """Learn every batch of the backlog from `next_id` in one update (taking them out of `waiting`).
+def learn_backlog(
+    regressor: Any, waiting: Batches, next_id: int, max_samples: int = MAX_UPDATE_SAMPLES
+) -> WorkerReply | None:
+    """Learn the backlog from `next_id` in one update, up to `max_samples` (taking them out of `waiting`).
 
     None when batch `next_id` has not arrived. The reply's `batch_id` is the last batch learned.
     """
-    ids = backlog(waiting, next_id)
+    ids = backlog(waiting, next_id, max_samples)
     if not ids:
         return None
     parts = [waiting.pop(i) for i in ids]

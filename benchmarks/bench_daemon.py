@@ -12,9 +12,9 @@ its own (one update per batch, none failed) and no missed deadline. Exit 1 when 
 
 The `bigmap` case (`--only bigmap`) is the default mission (2400 s at scaled:20) asked for the largest
 grids the `map` key takes while it runs: `map?res=1000;format=json`, then `format=npz`, in turn, each
-awaited (the daemon renders them in its map renderer's process, bounded by `zenoh.map_*`). Goals: every
-query answered (a grid, or a reply_err naming its `zenoh.map_*` bound), loop lag p99 < 50 ms and no
-missed replan deadline.
+awaited (the map renderer's process answers them on its own zenoh session, bounded by `zenoh.map_*`).
+Goals: every query answered by one reply (a grid, or a reply_err naming its `zenoh.map_*` bound; at
+most two without one, at the renderer's handovers), loop lag p99 < 50 ms and no missed replan deadline.
 
 With `--cpu-hogs N` the Swan mission runs beside N CPU-bound processes (a busy loop each, started before
 the daemon, killed after it): issue 21's loaded machine. Its goals are then the ones a loaded machine
@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
+from missiond.bus.zenoh_bus import Reply
 from missiond.config import load_config
 from missiond.field import build_field
 from missiond.ports import free_tcp_port, free_udp_port
@@ -174,6 +175,11 @@ BIG_MAP_WAIT_S = 120.0
 """Longer than the daemon's zenoh.map_timeout_s (60 s): it answers or refuses before this."""
 
 
+def _zenoh_timeout(reply: Reply) -> bool:
+    """Zenoh's own error reply when a queryable that got the query never ended it (not an answer)."""
+    return not reply.ok and reply.payload == b"Timeout"
+
+
 async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
     """`map?res=1000` as JSON, then as npz, in turn, each awaited, until the mission ends."""
     formats = ("json", "npz")
@@ -182,12 +188,24 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
         began = time.perf_counter()
         replies = await bus.query(KEYS.map + f"?res=1000;format={fmt}", timeout_s=BIG_MAP_WAIT_S)
         seconds = time.perf_counter() - began
-        if not replies:  # the daemon answers or refuses within map_timeout_s: it has stopped serving
-            run.big_maps.append((fmt, False, seconds, 0, "no reply"))
-            break
+        timed_out = any(_zenoh_timeout(r) for r in replies)
+        if timed_out:  # zenoh's own: a session gone mid-query (zenoh#2454)
+            run.big_maps.append((fmt, False, seconds, 0, "zenoh timeout"))
+            replies = [r for r in replies if not _zenoh_timeout(r)]
+        if not replies:  # the instant of a handover to or from the renderer's session; or the end
+            if not timed_out:
+                run.big_maps.append((fmt, False, seconds, 0, "no reply"))
+            await asyncio.sleep(0.5)
+            continue
         reply = replies[0]
         text = "" if reply.ok else reply.payload.decode(errors="replace")
-        run.big_maps.append((fmt, reply.ok, seconds, len(reply.payload) if reply.ok else 0, text))
+        if len(replies) > 1:  # the daemon and the renderer both answered: the handover is broken
+            text = f"{len(replies)} replies: " + "; ".join(
+                r.payload[:40].decode(errors="replace") for r in replies
+            )
+        run.big_maps.append(
+            (fmt, reply.ok and len(replies) == 1, seconds, len(reply.payload) if reply.ok else 0, text)
+        )
         await asyncio.sleep(0.5)
 
 
@@ -204,14 +222,19 @@ def _report_big_maps(run: Run) -> list[tuple[bool, str]]:
         f" {lag_max:.1f} ms, missed replan deadlines {s['missed_replan_deadlines']},"
         f" GP updates {s['gp_updates']}, wall {run.wall_s:.0f} s"
     )
-    bounded = all(ok or "zenoh.map_" in text for _, ok, _, _, text in run.big_maps)
+    # A query in the instant of a handover may get no reply (at most one a renderer start or end), or
+    # zenoh's own timeout besides the daemon's answer when the renderer's session ended under it.
+    answered = [entry for entry in run.big_maps if entry[4] not in ("no reply", "zenoh timeout")]
+    bounded = all(ok or "zenoh.map_" in text for _, ok, _, _, text in answered)
+    unanswered = len(run.big_maps) - len(answered)
     formats = {fmt for fmt, *_ in run.big_maps}
     return [
         (run.exit_code == 0 and s["phase"] == "done", "bigmap: mission done, exit 0"),
         (
-            bool(run.big_maps) and bounded and formats == {"json", "npz"},
-            f"bigmap: every res-1000 query answered (a grid or a zenoh.map_* reply_err):"
-            f" {sum(ok for _, ok, *_ in run.big_maps)} grids of {len(run.big_maps)}",
+            bool(answered) and bounded and formats == {"json", "npz"} and unanswered <= 2,
+            f"bigmap: every res-1000 query answered once (a grid or a zenoh.map_* reply_err):"
+            f" {sum(ok for _, ok, *_ in run.big_maps)} grids of {len(run.big_maps)},"
+            f" {unanswered} without a reply or with zenoh's timeout (handovers)",
         ),
         (lag99 < 50.0, f"bigmap: loop lag p99 < 50 ms: {lag99:.1f}"),
         (s["missed_replan_deadlines"] == 0, f"bigmap: no missed deadline: {s['missed_replan_deadlines']}"),

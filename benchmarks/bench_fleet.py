@@ -41,6 +41,7 @@ import threading
 import time
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -309,12 +310,17 @@ async def kill_and_resume(fleet: Fleet, kill_at: float) -> None:
     print(f"kill step: {json.dumps(fleet.steps['kill'])}", flush=True)
 
 
+def _later(mission_s: float, status: dict[str, Any]) -> bool:
+    return float(status.get("mission_time_s") or 0.0) > mission_s
+
+
 async def restart_router(fleet: Fleet, outage_s: float) -> None:
     """SIGKILL the router while both boats map, start it again after `outage_s`; both must be heard again."""
     assert fleet.router is not None
-    for boat in fleet.boats:  # a boat just resumed first gets its clock going: no outage in its start-up
+    for boat in fleet.boats:  # a boat just resumed holds its clock until its worker is up: not in that
+        now, last = time.monotonic(), float(fleet.last_status(boat.vehicle_id).get("mission_time_s") or 0)
         with contextlib.suppress(TimeoutError):
-            await wait_for(fleet, boat.vehicle_id, lambda s: s.get("phase") == "mapping", 120.0, 0)
+            await wait_for(fleet, boat.vehicle_id, partial(_later, last + 1.0), 120.0, now)
     before = {b.vehicle_id: fleet.last_status(b.vehicle_id) for b in fleet.boats}
     fleet.router.send_signal(signal.SIGKILL)
     await fleet.router.wait()

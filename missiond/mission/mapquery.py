@@ -265,6 +265,8 @@ class MapServer:
         """Renders in progress: one prediction per selector and posterior, however many ask at once."""
         self._previous: dict[MapRequest, bytes] = {}
         """The last render of each selector from an older posterior: the answer while the new one renders."""
+        self._in_background = 0
+        """Renders running behind a query's back (one at most)."""
         self.refused = 0
 
     @property
@@ -332,7 +334,8 @@ class MapServer:
         every query with the same selector is answered without predicting again. When a new posterior
         arrives, a selector asked before is answered at once from its last render while the new one is
         predicted in the background, so a query never waits for a prediction it has an answer for
-        (stale by at most one update); only a selector never asked before is predicted in the query.
+        (stale by the updates that come while one background render runs: one at a time); only a
+        selector never asked before is predicted in the query.
         """
         if version is None:
             return render(model, self.grid_for(request), request)
@@ -345,15 +348,24 @@ class MapServer:
             found = self._rendered.get(request)
             busy = self._rendering.get(request)
             previous = self._previous.get(request)
+            if found is None and busy is None and previous is not None and self._in_background:
+                # One background render at a time: in a burst of posteriors (the drain) each started
+                # its own, and their predictions' memory added up. A later query renders the newest.
+                return previous
             mine = found is None and busy is None
             if mine:  # this caller starts the render; the others wait for it or take the previous one
                 busy = self._rendering[request] = threading.Event()
+            if mine and previous is not None:
+                self._in_background += 1
         if found is not None:
             return found
         assert busy is not None
         if mine and previous is not None:
             worker = threading.Thread(
-                target=self._render_into, args=(model, request, version, busy), name="map render", daemon=True
+                target=self._render_behind,
+                args=(model, request, version, busy),
+                name="map render",
+                daemon=True,
             )
             worker.start()
             return previous
@@ -365,6 +377,15 @@ class MapServer:
         with self._lock:
             found = self._rendered.get(request)
         return found if found is not None else render(model, self.grid_for(request), request)
+
+    def _render_behind(
+        self, model: Regressor, request: MapRequest, version: int, done: threading.Event
+    ) -> None:
+        try:
+            self._render_into(model, request, version, done)
+        finally:
+            with self._lock:
+                self._in_background -= 1
 
     def _render_into(
         self, model: Regressor, request: MapRequest, version: int, done: threading.Event

@@ -90,6 +90,38 @@ def test_new_posterior_is_rendered_off_the_query_path() -> None:
     assert _mean(fresh) > 40.0  # the new posterior's map
 
 
+class _HeldModel:
+    """A real GP whose predictions wait for the test's gate (and are counted)."""
+
+    def __init__(self, offset: float) -> None:
+        self.model = _model(offset)
+        self.gate = threading.Event()
+        self.calls = 0
+
+    def predict(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self.calls += 1
+        assert self.gate.wait(WAIT_S)
+        mean, var = self.model.predict(xs)
+        return np.asarray(mean), np.asarray(var)
+
+
+def test_one_background_render_at_a_time_in_a_burst_of_posteriors() -> None:
+    """While version 2 renders behind the queries, version 3's query gets the old render and starts no
+    other prediction (a drain's burst ran one each at once); once 2 is done, a query renders 3."""
+    server = MapServer(WORKSPACE)
+    request = MapRequest(res=20)
+    first = server.render(_model(0.0), request, version=1)
+    second, third = _HeldModel(20.0), _HeldModel(50.0)
+    assert server.render(cast(Regressor, second), request, version=2) is first
+    assert server.render(cast(Regressor, third), request, version=3) is first
+    assert third.calls == 0
+    second.gate.set()
+    third.gate.set()
+    _wait_until(lambda: second.calls == 1 and server.render(cast(Regressor, third), request, 3) is not first)
+    _wait_until(lambda: _mean(server.render(cast(Regressor, third), request, 3)) > 40.0)
+    assert third.calls == 1
+
+
 def test_a_selector_never_seen_is_rendered_in_the_query() -> None:
     """With nothing to fall back on, the query predicts; concurrent callers share one render."""
     server = MapServer(WORKSPACE)

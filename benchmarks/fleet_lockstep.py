@@ -40,8 +40,8 @@ ABLATIONS = {
     "(`fleet.outside_region_variance=1`, commit cc8236b)",
     "fleet-synthetic-region03": "### Ablation: a milder discount outside the own region "
     "(`--set fleet.outside_region_variance=0.3`)",
-    "fleet-synthetic-split-survey": "### Ablation: the initial survey split too, 1/K of "
-    "`mission.initial_survey_s` a boat (`--fleet-split-survey`; both rows)",
+    "fleet-synthetic-survey-each": "### Ablation: every boat surveys all of `mission.initial_survey_s` "
+    "(`--fleet-survey-each`; both rows)",
     "fleet-synthetic-goal": "### Ablation: the line on to the other boat's x* counted too "
     "(`--set fleet.count_goal=true`, before the regions)",
 }
@@ -146,8 +146,10 @@ a single-boat run, and one shared map (StreamingSGP) learning every boat's accep
 explores its own region first: the free water split into K regions of equal area (a power diagram),
 the i-th boat by id taking the i-th region along the longer side, and outside its region a boat counts
 `fleet.outside_region_variance` = 0.1 of the map's variance. Uncoordinated boats share the map only.
-Boat k starts 2 x separation east of the configured start; every boat surveys
-`mission.initial_survey_s` (40 s) first.
+Boat k starts 2 x separation east of the configured start. A boat splitting the budget surveys 1/K
+of `mission.initial_survey_s` first (the same total survey as one boat: 2 x 20 s of 40 s; 3 boats
+survey 20 s each, the survey's floor of two GP periods); the Swan runs below were flown before that,
+each boat surveying 40 s of its 1000 s (`--fleet-survey-each`).
 
 Rows: one boat with the config's whole budget (the reference); K boats splitting it (each 1/K of the
 distance and the mission time: the same total distance in 1/K of the time), coordinated and not; K

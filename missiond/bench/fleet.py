@@ -18,9 +18,10 @@ of the configured start (snapped to free water); its survey, planner and sensor 
 
 Rows (`FleetSpec`): one boat with the whole budget (the reference); K boats splitting it (each boat
 `1/K` of the distance and mission time: the same total distance, in 1/K the time), coordinated or not;
-K boats with the whole budget each. Every boat surveys `mission.initial_survey_s` first; with
-`split_survey` (`--fleet-split-survey`) a boat splitting the budget surveys 1/K of it. Only continuous
-planners fly in a fleet (the RIG-tree stops to plan).
+K boats with the whole budget each. A boat splitting the budget also surveys 1/K of
+`mission.initial_survey_s` (`split_survey`: the same total survey as one boat; `--fleet-survey-each`
+gives each boat the whole survey, measured worse: docs/benchmarks/fleet.md). Only continuous planners
+fly in a fleet (the RIG-tree stops to plan).
 """
 
 from __future__ import annotations
@@ -183,7 +184,7 @@ class FleetEpisode:
         world: World,
         options: EpisodeOptions,
         spacing_m: float,
-        split_survey: bool = False,
+        split_survey: bool = True,
     ) -> None:
         if spec.planner in STOP_AND_GO:
             raise ValueError(f"{spec.planner} stops to plan; a fleet flies continuous planners only")
@@ -430,7 +431,7 @@ class FleetJob:
     overrides: tuple[str, ...]
     out_dir: str
     spacing_m: float | None = None
-    split_survey: bool = False
+    split_survey: bool = True
     episode: EpisodeOptions = field(default_factory=EpisodeOptions)
 
     def bench_job(self) -> Any:

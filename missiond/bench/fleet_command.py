@@ -34,9 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="boat k starts k x this east (default 2 x separation)",
     )
     parser.add_argument(
-        "--fleet-split-survey",
+        "--fleet-survey-each",
         action="store_true",
-        help="with the budget split, each boat also surveys 1/K of mission.initial_survey_s",
+        help="with the budget split, each boat still surveys all of mission.initial_survey_s (not 1/K)",
     )
 
 
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = (*(QUICK_OVERRIDES if args.quick else ()), *args.overrides)
     out_dir = args.out or Path("runs") / f"fleet-{args.config.stem}"
     job = FleetJob(
-        str(args.config), tuple(overrides), str(out_dir), args.fleet_spacing_m, args.fleet_split_survey
+        str(args.config), tuple(overrides), str(out_dir), args.fleet_spacing_m, not args.fleet_survey_each
     )
     config = job.bench_job().config()  # a bad key or value stops here, with exit 2
     preflight(config)

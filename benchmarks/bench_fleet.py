@@ -554,7 +554,8 @@ def learned_from(fleet: Fleet, boat: Boat, origin: Boat, stores: dict[str, Learn
     return Goal(
         ok,
         f"{boat.vehicle_id} learned {len(learned & set(theirs))} of {origin.vehicle_id}'s"
-        f" {len(theirs)} samples: missing {len(missing)} of the {len(due)} due, {len(late)} accepted"
+        f" {len(theirs)} samples: missing {len(missing)} of the {len(due)} due"
+        f" ({len(missing - set(held))} never received, the rest held unlearned), {len(late)} accepted"
         f" after it stopped; {len(foreign)} unknown to {origin.vehicle_id}, {changed} with other values",
     )
 

@@ -161,6 +161,20 @@ boats' fixes over the mission; "starts in a zone" counts plans whose start lay w
 of another boat (since commit 824a0b2 such a plan keeps 0.9 of its distance now from that boat; runs
 flown before it, all but the last synthetic ones here, let it cross the zone).
 
+What was tried on the way (synthetic, 2 boats splitting the budget, seeds 0-3 unless said; final RMSE
+over one boat's of the same seed, mean of the per-seed ratios; the tables below hold the runs):
+
+- routes to come only (commit cc8236b): 1.35x one boat, 1.09x uncoordinated (s1 3.27x: both boats
+  left the top-right quarter unvisited);
+- regions, the rest's variance counted at 0.1, every boat surveying 40 s: 1.17x one boat (s0-s3; 1.06x
+  with s4), 1.17x uncoordinated; 3 boats 0.97x one boat, 0.55x uncoordinated (s0-s3);
+- the same at 0.3: 1.31x one boat (0.344, 0.612, 0.295, 0.379): a milder discount, not kept;
+- regions assigned by the boats' positions at their first plan (nearest centres): on s3 both boats
+  took the same region (they planned seconds apart); by vehicle id since;
+- regions at 0.1 and the survey split (1/K of it a boat): 0.88x one boat, 0.54x uncoordinated (whose
+  own final RMSE rose from 0.39 to 0.59 on these seeds with the shorter survey: two boats that
+  survey less and do not coordinate overlap more); kept: the first tables below.
+
 Reproduce:
 
 ```sh

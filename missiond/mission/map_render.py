@@ -1,4 +1,4 @@
-"""Heavy `map` grids answered by a child process on its own zenoh session, off the daemon's process.
+"""Heavy `map` grids answered by a child process on its own zenoh session, off the daemon's GIL.
 
 A res-1000 grid is a million predictions and, as JSON, some 70 MB of text. Rendered in a child but sent
 from the daemon, the reply still stalled the daemon's loop for over a second: zenoh-python holds the GIL
@@ -12,9 +12,8 @@ while it copies a reply. So the renderer (`missiond-map`, spawn, nice 10, one to
   query gets one reply, or none in the instant of a handover (a client asks again);
 - the child takes the newest posterior from the daemon over the spawn pipe (never the public bus),
   restored once a version;
-- it listens where the daemon listens (port 0: a free one) and connects to the daemon: zenoh's gossip
-  lets a peer client connect to it directly; a client-mode client is routed by the daemon's zenoh
-  runtime, which copies without the GIL;
+- it is a zenoh client of the daemon (`renderer_endpoints`): its replies are routed by the daemon's
+  zenoh runtime, which copies on its own threads without the GIL;
 - one heavy render at a time (another grid is busy, two more queries for the same grid wait for it),
   bounded by `map_max_bytes` and `map_timeout_s`: a render past it is refused to every waiter, then
   the child exits and the daemon starts another (a torch call cannot be interrupted); a child that does
@@ -98,16 +97,16 @@ class RendererSpec:
 
 
 def renderer_endpoints(options: ZenohOptions) -> ZenohOptions:
-    """The renderer's session: a peer connected to the daemon, listening where it listens (any port).
+    """The renderer's session: a zenoh client of the daemon (or of the daemon's router), listening nowhere.
 
-    Listening lets clients reach it directly (zenoh's gossip), so its replies skip the daemon's
-    process. A daemon that is a client of a router has the renderer connect to the router too.
+    Its replies are routed by the daemon's zenoh runtime, which copies them on its own threads, without
+    the GIL (measured: 70 MB replies, the daemon's loop lag max 14.9 ms at load 12, against 1.27 s sent
+    from the daemon's Python). A peer listening beside the daemon would let clients reach it directly,
+    but zenoh 1.10.2 then leaves a stale route when its process ends: a client's next query waited its
+    whole timeout, in every try (eclipse-zenoh/zenoh#2454 is the kind); routed, the daemon's runtime ends
+    such a query at once. A client of the daemon also reaches any client the daemon serves.
     """
-    base = worker_endpoints(options)
-    if base.mode == "client" or not options.listen:
-        return base
-    listen = [endpoint.rsplit(":", 1)[0] + ":0" for endpoint in options.listen]
-    return dataclasses.replace(base, listen=listen)
+    return dataclasses.replace(worker_endpoints(options), mode="client", listen=[])
 
 
 # -- the child ----------------------------------------------------------------------------------------
@@ -330,7 +329,10 @@ def _serve(conn: Connection, spec: RendererSpec) -> None:
             pipe.send("rendered")
             trim_heap()  # a million-cell grid's temporaries would otherwise stay resident
 
-    session: Any = zenoh.open(zenoh_config(spec.zenoh))
+    config = zenoh_config(spec.zenoh)
+    # Its one link is to the daemon, whose access control filters what reaches it (as the GP worker's).
+    config.insert_json5("access_control/enabled", "false")
+    session: Any = zenoh.open(config)
     retiring = _Retiring(pipe)
     renders = HeavyRenders(spec.limits, model.newest, rendering, on_stopped=retiring.stopped)
     answering = _Answering(spec, renders, pipe, retiring.retired)
@@ -353,10 +355,7 @@ class _Retiring:
 
     The queryable stays declared for `RETIRE_GRACE_S`, dropping every query unanswered (zenoh ends each
     at once, and the daemon has answered it), before it is undeclared, and the session stays open as
-    long again after. Still, measured with zenoh 1.10.2, a client's first query after the child's
-    process ends can wait out its whole timeout for the gone session (the daemon's reply comes at once;
-    zenoh's `Timeout` follows): the kind of stale route of eclipse-zenoh/zenoh#2454. It happens once a
-    restart, that is after a render stopped past `map_timeout_s`.
+    long again after.
     """
 
     def __init__(self, pipe: _Pipe) -> None:

@@ -340,12 +340,13 @@ async def _once_served(
 ) -> list[tuple[bool, bytes, str]]:
     """Ask `selector` until the renderer's session answers it (it starts, then the client reaches it).
 
-    A query in the instant of a handover may get no reply, or (after a restart, zenoh 1.10) zenoh's own
-    `Timeout` as well as the daemon's: each try waits 10 s at most.
+    A query in the instant of a handover may get no reply; never zenoh's own `Timeout` (a stale route to
+    a renderer gone, which a peer renderer left in zenoh 1.10.2).
     """
     deadline = time.monotonic() + WAIT_S
     while True:
-        got = await asyncio.to_thread(_ask, client, selector, 10.0)
+        got = await asyncio.to_thread(_ask, client, selector, 30.0)
+        assert all(who != "None" for _, _, who in got), f"zenoh's own timeout: {got}"
         if got and got[0][2] == renderer.zid:
             return got
         assert time.monotonic() < deadline, f"the renderer never answered {selector}: {got}"
@@ -423,6 +424,9 @@ async def test_a_heavy_render_past_map_timeout_s_is_refused_and_the_next_rendere
             ZenohBus(ZenohOptions(listen=[], connect=[endpoint])) as client,
         ):
             _reporter(daemon, server, mapper)
+            for _ in range(100):  # the peers connect asynchronously
+                if await client.get(KEYS.status, timeout_s=0.5):
+                    break
             starting = await asyncio.to_thread(_ask, client, KEYS.map + "?res=12;layer=mean")
             assert [ok for ok, _, _ in starting] == [False]
             assert b"the map renderer (it answers grids over zenoh.map_heavy_cells = 100" in starting[0][1]

@@ -173,7 +173,7 @@ class _Model:
                 self.model = None  # the old one's memory goes before the new one is built
                 try:
                     self.model, self.version = load_state(state), version
-                except (ValueError, RuntimeError, KeyError) as exc:
+                except Exception as exc:  # whatever the bytes make the loader raise: never a model here
                     self.version = -1
                     raise MapRenderError(f"the posterior did not restore: {exc}") from None
             return self.version, self.model
@@ -231,6 +231,9 @@ class HeavyRenders:
             job, mine, kept = self._join(request, version)
         except MapQueryError as exc:
             reply(None, exc)
+            return
+        except Exception as exc:  # whatever a posterior's bytes make the loader raise: this query fails
+            reply(None, MapRenderError(f"the posterior did not restore: {type(exc).__name__}: {exc}"))
             return
         if kept is not None:
             reply(kept, None)

@@ -195,6 +195,9 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
         if not replies:  # the instant of a handover to or from the renderer's session; or the end
             if not timed_out:
                 run.big_maps.append((fmt, False, seconds, 0, "no reply"))
+            if [entry[4] for entry in run.big_maps[-3:]] == ["no reply"] * 3:
+                del run.big_maps[-3:]  # the daemon is gone: these were asked after the mission
+                break
             await asyncio.sleep(0.5)
             continue
         reply = replies[0]
@@ -206,6 +209,8 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
         run.big_maps.append(
             (fmt, reply.ok and len(replies) == 1, seconds, len(reply.payload) if reply.ok else 0, text)
         )
+        if "the daemon is stopping" in text:
+            break
         await asyncio.sleep(0.5)
 
 

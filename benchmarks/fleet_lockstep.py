@@ -168,7 +168,7 @@ over one boat's of the same seed, mean of the per-seed ratios; the tables below 
   left the top-right quarter unvisited);
 - regions, the rest's variance counted at 0.1, every boat surveying 40 s: 1.17x one boat (s0-s3; 1.06x
   with s4), 1.17x uncoordinated; 3 boats 0.97x one boat, 0.55x uncoordinated (s0-s3);
-- the same at 0.3: 1.31x one boat (0.344, 0.612, 0.295, 0.379): a milder discount, not kept;
+- the same at 0.3: 1.30x one boat (0.344, 0.612, 0.295, 0.379): a milder discount, not kept;
 - regions assigned by the boats' positions at their first plan (nearest centres): on s3 both boats
   took the same region (they planned seconds apart); by vehicle id since;
 - regions at 0.1 and the survey split (1/K of it a boat): 0.88x one boat, 0.54x uncoordinated (whose

@@ -23,3 +23,15 @@ class ConfigError(MissiondError, ValueError):
         self.key = key
         self.problem = problem
         super().__init__(f"{key}: {problem}" if key else problem)
+
+
+class PeerPayloadError(MissiondError, ValueError):
+    """A payload another boat of the fleet sent that this boat refuses; `reason` is its counter's name.
+
+    Both fleet adapters (samples, routes) raise it from their parsers and count it by `reason` in the
+    status, so one bad peer never stops a boat.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
+from missiond.errors import PeerPayloadError
 from missiond.mission.status import MissionStatus
 from missiond.planning import Route
 from missiond.planning.fleet import PeerBook, PeerRoute, min_separation_m
@@ -56,14 +57,6 @@ OWN_POSE_PERIOD_S = 0.2
 """Wall seconds between two poses published under another fleet prefix (the reporter's 5 Hz)."""
 STATUS_PERIOD_S = 1.0
 """Wall seconds between two refreshes of `fleet_peers` in the status."""
-
-
-class PeerPayloadError(ValueError):
-    """A peer's payload the daemon refuses; `reason` is the status counter's name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
 
 
 def _points(value: Any, what: str) -> FloatArray:

@@ -51,7 +51,7 @@ from missiond.bus.keys import alive_of_every_vehicle, samples_of_every_vehicle, 
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config import MissionConfig
 from missiond.config.fleet_options import FleetOptions
-from missiond.errors import MissiondError
+from missiond.errors import PeerPayloadError
 from missiond.mission.samples import BUFFER_LIMIT, Reading, Sample, SampleLedger, sample_payload
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
@@ -71,14 +71,6 @@ BUFFER_FULL = "buffer full"
 TOO_MANY_PEERS = "too many peers"
 MAX_CHUNKS = 100_000
 """Chunks one catch-up asks for at most (each must advance; this only bounds a misbehaving peer)."""
-
-
-class PeerPayloadError(MissiondError, ValueError):
-    """A peer's payload that is not a sample; `reason` is the rejection counter's name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
 
 
 def parse_peer_sample(body: Any, vehicle_id: str) -> tuple[int, Reading]:

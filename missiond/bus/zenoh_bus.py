@@ -22,7 +22,7 @@ from collections import Counter
 from collections.abc import AsyncGenerator, Awaitable, Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Self, TypeVar
 
 import zenoh
 
@@ -30,6 +30,9 @@ from missiond.bus.options import ZenohOptions
 from missiond.errors import MissiondError
 
 logger = logging.getLogger(__name__)
+
+_Item = TypeVar("_Item")
+"""What a subscription's queue holds (a message, a liveliness change)."""
 
 QUEUE_SIZE = 64
 MAX_QUERY_PAYLOAD = 4096
@@ -181,7 +184,16 @@ class ZenohBus:
             if admitted is not None:
                 loop.call_soon_threadsafe(enqueue, Message(sample_key, admitted))
 
-        subscriber: Any = self.session.declare_subscriber(key, on_sample)
+        async for message in self._until_closed(self.session.declare_subscriber(key, on_sample), queue):
+            yield message
+
+    async def _until_closed(
+        self, subscriber: Any, queue: asyncio.Queue[_Item]
+    ) -> AsyncGenerator[_Item, None]:
+        """What a subscriber's callback queues, until the consumer stops; then the subscriber is undeclared.
+
+        (Unless the bus's close undeclared it already.)
+        """
         self._entities.append(subscriber)
         try:
             while True:
@@ -315,15 +327,9 @@ class ZenohBus:
             change = (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
             loop.call_soon_threadsafe(enqueue, change)
 
-        subscriber: Any = self.session.liveliness().declare_subscriber(key, on_change, history=True)
-        self._entities.append(subscriber)
-        try:
-            while True:
-                yield await queue.get()
-        finally:
-            if subscriber in self._entities:
-                self._entities.remove(subscriber)
-                subscriber.undeclare()
+        subscriber = self.session.liveliness().declare_subscriber(key, on_change, history=True)
+        async for change in self._until_closed(subscriber, queue):
+            yield change
 
     async def get(self, selector: str, timeout_s: float = 2.0, payload: bytes | None = None) -> list[Message]:
         """Query `selector`; the successful replies that arrived within the timeout."""

@@ -25,11 +25,11 @@ class ConfigError(MissiondError, ValueError):
         super().__init__(f"{key}: {problem}" if key else problem)
 
 
-class PeerPayloadError(MissiondError, ValueError):
-    """A payload another boat of the fleet sent that this boat refuses; `reason` is its counter's name.
+class PayloadError(MissiondError, ValueError):
+    """A payload from the bus this boat refuses; `reason` names the status counter it is counted under.
 
-    Both fleet adapters (samples, routes) raise it from their parsers and count it by `reason` in the
-    status, so one bad peer never stops a boat.
+    A `sensor` reading, or another boat's sample, route or pose. The parsers raise it and their callers
+    count it by `reason`, so bad input never stops a boat.
     """
 
     def __init__(self, reason: str, detail: str) -> None:

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
-from missiond.errors import PeerPayloadError
+from missiond.errors import PayloadError
 from missiond.mission.status import MissionStatus
 from missiond.planning import Route
 from missiond.planning.fleet import PeerBook, PeerRoute, min_separation_m
@@ -60,15 +60,15 @@ STATUS_PERIOD_S = 1.0
 
 
 def _points(value: Any, what: str) -> FloatArray:
-    """An (n, 2) array of finite, bounded coordinates, or PeerPayloadError."""
+    """An (n, 2) array of finite, bounded coordinates, or PayloadError."""
     try:
         pts = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise PeerPayloadError("bad_waypoints", f"{what} is not a list of [x, y]") from None
+        raise PayloadError("bad_waypoints", f"{what} is not a list of [x, y]") from None
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] == 0:
-        raise PeerPayloadError("bad_waypoints", f"{what} is not a non-empty list of [x, y]")
+        raise PayloadError("bad_waypoints", f"{what} is not a non-empty list of [x, y]")
     if not np.all(np.isfinite(pts)) or np.any(np.abs(pts) > MAX_COORDINATE_M):
-        raise PeerPayloadError("bad_waypoints", f"{what} holds a coordinate that is not finite or too far")
+        raise PayloadError("bad_waypoints", f"{what} holds a coordinate that is not finite or too far")
     return pts
 
 
@@ -76,9 +76,9 @@ def _object(payload: bytes) -> dict[str, Any]:
     try:
         value = json.loads(payload)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        raise PeerPayloadError("not_json", "the payload is not JSON") from None
+        raise PayloadError("not_json", "the payload is not JSON") from None
     if not isinstance(value, dict):
-        raise PeerPayloadError("not_an_object", "the payload is not a JSON object")
+        raise PayloadError("not_an_object", "the payload is not a JSON object")
     return value
 
 
@@ -87,7 +87,7 @@ def parse_route(payload: bytes) -> tuple[FloatArray, tuple[float, float] | None]
     body = _object(payload)
     waypoints = body.get("waypoints")
     if isinstance(waypoints, list) and len(waypoints) > MAX_ROUTE_POINTS:
-        raise PeerPayloadError("too_many_waypoints", f"{len(waypoints)} waypoints, over {MAX_ROUTE_POINTS}")
+        raise PayloadError("too_many_waypoints", f"{len(waypoints)} waypoints, over {MAX_ROUTE_POINTS}")
     pts = _points(waypoints, "waypoints")
     info = body.get("info")
     star = info.get("x_star") if isinstance(info, dict) else None
@@ -95,7 +95,7 @@ def parse_route(payload: bytes) -> tuple[FloatArray, tuple[float, float] | None]
     if star is not None:
         try:
             goal_pt = _points([star], "info.x_star")[0]
-        except PeerPayloadError:  # a route is still a route without its x*
+        except PayloadError:  # a route is still a route without its x*
             goal_pt = None
         goal = None if goal_pt is None else (float(goal_pt[0]), float(goal_pt[1]))
     return pts, goal
@@ -106,18 +106,18 @@ def parse_pose(payload: bytes, frame: LocalFrame | None) -> tuple[float, float]:
     body = _object(payload)
     xy = body.get("x_m"), body.get("y_m")
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in xy):
-        raise PeerPayloadError("bad_pose", "x_m and y_m must be numbers")
+        raise PayloadError("bad_pose", "x_m and y_m must be numbers")
     x, y = float(xy[0]), float(xy[1])  # type: ignore[arg-type]
     if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > MAX_COORDINATE_M:
-        raise PeerPayloadError("bad_pose", "x_m or y_m is not finite or too far")
+        raise PayloadError("bad_pose", "x_m or y_m is not finite or too far")
     lat, lon = body.get("lat_deg"), body.get("lon_deg")
     if frame is not None and isinstance(lat, int | float) and isinstance(lon, int | float):
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise PeerPayloadError("bad_pose", "lat_deg or lon_deg out of range")
+            raise PayloadError("bad_pose", "lat_deg or lon_deg out of range")
         ours = frame.to_local(float(lat), float(lon))
         off_m = math.dist((x, y), ours[:2])
         if off_m > FRAME_TOLERANCE_M:
-            raise PeerPayloadError("other_frame", f"its x, y lie {off_m:.0f} m from its lat/lon in our frame")
+            raise PayloadError("other_frame", f"its x, y lie {off_m:.0f} m from its lat/lon in our frame")
     return x, y
 
 
@@ -186,7 +186,7 @@ class FleetRoutes:
             boat = self.heard[vehicle_id] = _Heard()
         return boat
 
-    def _reject(self, vehicle_id: str, exc: PeerPayloadError) -> None:
+    def _reject(self, vehicle_id: str, exc: PayloadError) -> None:
         self.rejected[exc.reason] += 1
         logger.debug("fleet: %s from %s rejected (%s)", exc.reason, vehicle_id, exc)
 
@@ -194,7 +194,7 @@ class FleetRoutes:
         """A `path` payload of `vehicle_id`; False (and counted) when rejected."""
         try:
             waypoints, goal = parse_route(payload)
-        except PeerPayloadError as exc:
+        except PayloadError as exc:
             self._reject(vehicle_id, exc)
             return False
         boat = self._boat(vehicle_id)
@@ -208,7 +208,7 @@ class FleetRoutes:
         """A `pose` payload of `vehicle_id`; False (and counted) when rejected."""
         try:
             position = parse_pose(payload, self.frame)
-        except PeerPayloadError as exc:
+        except PayloadError as exc:
             self._reject(vehicle_id, exc)
             return False
         boat = self._boat(vehicle_id)

@@ -38,7 +38,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import math
 import re
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -51,7 +50,8 @@ from missiond.bus.keys import alive_of_every_vehicle, samples_of_every_vehicle, 
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config import MissionConfig
 from missiond.config.fleet_options import FleetOptions
-from missiond.errors import PeerPayloadError
+from missiond.errors import PayloadError
+from missiond.mission.ingest import decode_json, number
 from missiond.mission.samples import BUFFER_LIMIT, Reading, Sample, SampleLedger, sample_payload
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
@@ -74,45 +74,25 @@ MAX_CHUNKS = 100_000
 
 
 def parse_peer_sample(body: Any, vehicle_id: str) -> tuple[int, Reading]:
-    """A peer's sample as (origin id, reading); PeerPayloadError when it is not one.
+    """A peer's sample as (origin id, reading); PayloadError when it is not one.
 
     The reading's time is the sample's UTC seconds (`utc_s`; `t_s` if the peer sent none): a peer's own
     `t_s` may be its mission clock, which means nothing here.
     """
     if not isinstance(body, dict):
-        raise PeerPayloadError("malformed payload", "not a JSON object")
+        raise PayloadError("malformed payload", "not a JSON object")
     origin_id = body.get("id")
     if isinstance(origin_id, bool) or not isinstance(origin_id, int) or not 0 < origin_id <= MAX_ORIGIN_ID:
-        raise PeerPayloadError("malformed payload", f"id must be an integer in 1..{MAX_ORIGIN_ID}")
+        raise PayloadError("malformed payload", f"id must be an integer in 1..{MAX_ORIGIN_ID}")
     claimed = body.get("vehicle_id", vehicle_id)
     if claimed != vehicle_id:
-        raise PeerPayloadError("vehicle mismatch", f"{claimed!r} published under {vehicle_id!r}")
+        raise PayloadError("vehicle mismatch", f"{claimed!r} published under {vehicle_id!r}")
     source = body.get("source", "peer")
     if not isinstance(source, str) or not 0 < len(source) <= _SOURCE_CHARS:
-        raise PeerPayloadError("malformed payload", "source must be a string of 1-32 characters")
-    t_s = _number(body, "utc_s") if "utc_s" in body else _number(body, "t_s")
-    reading = Reading(source, _number(body, "value"), _number(body, "x_m"), _number(body, "y_m"), t_s)
+        raise PayloadError("malformed payload", "source must be a string of 1-32 characters")
+    t_s = number(body, "utc_s") if "utc_s" in body else number(body, "t_s")
+    reading = Reading(source, number(body, "value"), number(body, "x_m"), number(body, "y_m"), t_s)
     return origin_id, reading
-
-
-def _number(body: dict[str, Any], name: str) -> float:
-    value = body.get(name)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise PeerPayloadError("malformed payload", f"{name} must be a number")
-    try:
-        return float(value)
-    except OverflowError:
-        return math.inf
-
-
-def decode_json(payload: bytes, max_bytes: int) -> Any:
-    """A payload's JSON; PeerPayloadError when it is too long or not JSON."""
-    if len(payload) > max_bytes:
-        raise PeerPayloadError("oversized payload", f"{len(payload)} bytes > {max_bytes}")
-    try:
-        return json.loads(payload)
-    except (ValueError, RecursionError) as exc:  # ValueError: also bad UTF-8, or a huge integer
-        raise PeerPayloadError("malformed payload", f"not JSON: {exc}") from None
 
 
 @dataclass
@@ -201,7 +181,7 @@ class PeerSamples:
             return self._reject(TOO_MANY_PEERS)
         try:
             origin_id, reading = parse_peer_sample(body, vehicle_id)
-        except PeerPayloadError as exc:
+        except PayloadError as exc:
             return self._reject(exc.reason)
         if origin_id in seen:
             self.counters.duplicates += 1
@@ -380,7 +360,7 @@ class FleetSamples:
             return "malformed vehicle id"
         try:
             body = decode_json(payload, MAX_PAYLOAD_BYTES)
-        except PeerPayloadError as exc:
+        except PayloadError as exc:
             self.core.refuse(exc.reason)
             return exc.reason
         result = self.core.offer(vehicle_id, body)
@@ -483,7 +463,7 @@ class FleetSamples:
     def _chunk(self, vehicle_id: str, payload: bytes) -> tuple[list[Any], int, bool] | None:
         try:
             body = decode_json(payload, MAX_HISTORY_BYTES)
-        except PeerPayloadError as exc:
+        except PayloadError as exc:
             self.core.refuse(exc.reason)
             return None
         if not isinstance(body, dict) or body.get("vehicle_id") != vehicle_id:

@@ -30,7 +30,7 @@ from typing import Any
 
 from missiond.bus import VehicleKeys, ZenohBus
 from missiond.clock import Clock
-from missiond.errors import MissiondError
+from missiond.errors import PayloadError
 from missiond.mission.samples import Reading, Sample, SampleLedger, sample_payload
 from missiond.vehicle.geodesy import LocalFrame
 from missiond.vehicle.link import MavlinkLink
@@ -46,32 +46,19 @@ MAX_IGNORED_NAMES = 16
 OTHER_SENSORS = "other sensors (more names)"
 
 
-class PayloadError(MissiondError, ValueError):
-    """A `sensor` payload that is not a reading; `reason` is the rejection counter's name."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-
-
 def parse_sensor_payload(payload: bytes, now_s: float, frame: LocalFrame | None, max_bytes: int) -> Reading:
     """A `sensor` payload as a Reading (not yet validated); PayloadError when it is not one."""
-    if len(payload) > max_bytes:
-        raise PayloadError("oversized payload", f"{len(payload)} bytes > {max_bytes}")
-    try:
-        body: Any = json.loads(payload)
-    except (ValueError, RecursionError) as exc:  # ValueError: also an integer of over 4,300 digits
-        raise PayloadError("malformed payload", f"not JSON: {exc}") from None
+    body = decode_json(payload, max_bytes)
     if not isinstance(body, dict):
         raise PayloadError("malformed payload", "not a JSON object")
-    t_s = _number(body, "t_s")
-    value = _number(body, "value")
+    t_s = number(body, "t_s")
+    value = number(body, "value")
     if "x_m" in body or "y_m" in body:
-        x_m, y_m = _number(body, "x_m"), _number(body, "y_m")
+        x_m, y_m = number(body, "x_m"), number(body, "y_m")
     elif "lat_deg" in body and "lon_deg" in body:
         if frame is None:
             raise PayloadError("malformed payload", "lat/lon without a local frame")
-        x_m, y_m = _local(frame, _number(body, "lat_deg"), _number(body, "lon_deg"))
+        x_m, y_m = _local(frame, number(body, "lat_deg"), number(body, "lon_deg"))
     else:
         raise PayloadError("malformed payload", "needs x_m, y_m or lat_deg, lon_deg")
     source = body.get("source", "sensor")
@@ -81,7 +68,18 @@ def parse_sensor_payload(payload: bytes, now_s: float, frame: LocalFrame | None,
     return Reading(f"zenoh:{source}", value, x_m, y_m, t_s, fix_age_s=age_s)
 
 
-def _number(body: dict[str, Any], name: str) -> float:
+def decode_json(payload: bytes, max_bytes: int) -> Any:
+    """A payload's JSON; PayloadError when it is over `max_bytes` or not JSON."""
+    if len(payload) > max_bytes:
+        raise PayloadError("oversized payload", f"{len(payload)} bytes > {max_bytes}")
+    try:
+        return json.loads(payload)
+    except (ValueError, RecursionError) as exc:  # ValueError: also bad UTF-8, or a huge integer
+        raise PayloadError("malformed payload", f"not JSON: {exc}") from None
+
+
+def number(body: dict[str, Any], name: str) -> float:
+    """`body[name]` as a float (an overflowing integer as inf); PayloadError when it is not a number."""
     value = body.get(name)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise PayloadError("malformed payload", f"{name} must be a number")

@@ -16,9 +16,10 @@ from hypothesis import strategies as st
 
 from missiond.bus.zenoh_bus import QueryRejectedError, Request
 from missiond.config import load_config
+from missiond.errors import PayloadError
 from missiond.mission.builders import build_regressor
 from missiond.mission.commands import CommandDesk, parse_command
-from missiond.mission.ingest import PayloadError, parse_sensor_payload
+from missiond.mission.ingest import parse_sensor_payload
 from missiond.mission.mapquery import MapRequest, MapSelectorError, parse_selector
 from missiond.mission.replan_policy import replan_due
 from missiond.mission.replanner import lead_m

@@ -31,8 +31,9 @@ from missiond.clock import ScaledClock
 from missiond.config.errors import ConfigError
 from missiond.config.loader import load_config
 from missiond.config.schema import MissionConfig
+from missiond.errors import PayloadError
 from missiond.mission.commands import KINDS, parse_command
-from missiond.mission.ingest import PayloadError, parse_sensor_payload
+from missiond.mission.ingest import parse_sensor_payload
 from missiond.mission.mapquery import (
     LAYERS,
     RES_RANGE,

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 
-from missiond.mission.ingest import PayloadError, parse_sensor_payload
+from missiond.errors import PayloadError
+from missiond.mission.ingest import parse_sensor_payload
 from tests.fuzz.surfaces import CI, NOW_S, SensorInput, check_sensor, sensor_inputs
 
 

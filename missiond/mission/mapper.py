@@ -450,8 +450,10 @@ class Mapper:
     async def _restart(self) -> None:
         self._fault = None
         await self._stop_worker()
-        self.status.worker_restarts += 1
         await self._start_worker()
+        # Counted with the new pid in the same step: a status published while the new process starts
+        # (seconds under load) must not say "restarted" beside the old worker's pid.
+        self.status.worker_restarts += 1
 
     async def _start_worker(self, *, warm_up: bool = False) -> None:
         in_flight = self.ledger.in_flight()

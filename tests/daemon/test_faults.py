@@ -78,7 +78,9 @@ async def test_sensor_key_readings_are_checked_and_a_dead_sitl_fails_the_mission
 
         stalled = run.last
         os.kill(stalled["worker_pid"], signal.SIGSTOP)  # alive but silent: a stall, not a death
-        restarted = await run.wait_status(lambda s: s["worker_restarts"] >= 1, timeout_s=60)
+        # A restart after this stall (an earlier one, e.g. a slow start under load, does not count).
+        restarts_before = stalled["worker_restarts"]
+        restarted = await run.wait_status(lambda s: s["worker_restarts"] > restarts_before, timeout_s=60)
         assert restarted["worker_pid"] != stalled["worker_pid"]
         assert "stalled" in run.log_tail(20000)
 

@@ -10,8 +10,11 @@ yet driven (from the pose, never going back along it), and hands the boats to pl
 `PeerBook`: a boat whose liveliness token is gone for `fleet.peer_timeout_s` mission seconds leaves the
 plan (its samples stay in the map, its area becomes unknown to plan again); heard again, it is back.
 `FleetListener` is the thin asyncio adapter: zenoh's callbacks reach the loop through the bus's bounded
-queues, and the replanner asks `peers()` on the loop before each plan. `planned()` records what each
-plan kept from the others (`fleet_min_route_separation_m`, `fleet_starts_in_zone`) in the status.
+queues, and the replanner asks `peers()` on the loop before each plan. Before the first plan (after the
+survey, or the resumed one) it awaits `settled()`: the boats whose tokens are there at that moment (one
+liveliness query) are in the book with their routes, or `PEERS_WAIT_S` wall seconds have passed (a lone
+boat waits for one round trip only). `planned()` records what each plan kept from the others
+(`fleet_min_route_separation_m`, `fleet_starts_in_zone`) in the status.
 
 All boats of a fleet share one frame: a pose whose latitude and longitude lie more than
 `FRAME_TOLERANCE_M` from its x, y in our frame is rejected (`other_frame`): its route would be elsewhere.
@@ -37,7 +40,8 @@ from missiond.clock import Clock
 from missiond.errors import PayloadError
 from missiond.mission.status import MissionStatus
 from missiond.planning import Route
-from missiond.planning.fleet import PeerBook, PeerRoute, min_separation_m
+from missiond.planning.fleet import CoordinationOptions, FleetPlanner, PeerBook, PeerRoute, min_separation_m
+from missiond.planning.protocol import Belief, Planner, PointLike
 from missiond.vehicle.geodesy import LocalFrame
 
 logger = logging.getLogger(__name__)
@@ -57,6 +61,10 @@ OWN_POSE_PERIOD_S = 0.2
 """Wall seconds between two poses published under another fleet prefix (the reporter's 5 Hz)."""
 STATUS_PERIOD_S = 1.0
 """Wall seconds between two refreshes of `fleet_peers` in the status."""
+PEERS_WAIT_S = 2.0
+"""Wall seconds the first plan waits at most for the boats already there (their token seen, their route
+heard): zenoh's round trips, not mission time. A boat declares its token just before its first route, so
+one whose route is not in by then is still starting (its worker importing torch): it plans around us."""
 
 
 def _points(value: Any, what: str) -> FloatArray:
@@ -279,8 +287,31 @@ class FleetRoutes:
         return rows
 
 
+class _Recorded:
+    """A `FleetPlanner` whose routes are recorded in the status as plans among its peers."""
+
+    def __init__(self, planner: FleetPlanner, listener: FleetListener) -> None:
+        self.planner = planner
+        self.listener = listener
+
+    def plan(self, start: PointLike, belief: Belief, budget_m: float) -> Route:
+        route = self.planner.plan(start, belief, budget_m)
+        if not route.is_empty:
+            self.listener.planned(route, np.asarray(start, dtype=np.float64), self.planner.peers)
+        return route
+
+    def reset(self) -> None:
+        self.planner.reset()
+
+
 def _length_m(track: FloatArray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(track, axis=0), axis=1))) if track.shape[0] > 1 else 0.0
+
+
+def alive_now(session: zenoh.Session, key_expr: str, timeout_s: float) -> list[str]:
+    """The liveliness tokens on `key_expr` now (one query; blocking: run it in a thread)."""
+    replies = session.liveliness().get(key_expr, timeout=timeout_s)
+    return [str(reply.ok.key_expr) for reply in replies if reply.ok is not None]
 
 
 def vehicle_of(key: str, prefix: str, topic: str) -> str | None:
@@ -324,12 +355,68 @@ class FleetListener:
         self.own_xy = own_xy
         self.max_payload_bytes = max_payload_bytes
         self.changed = asyncio.Event()
-        """Set whenever something was heard (tests wait on it; the daemon does not)."""
+        """Set whenever something was heard (`settled()` and the tests wait on it)."""
         self._asking: set[str] = set()
         """Boats whose `path` is being asked (one query at a time a boat)."""
         self._group: asyncio.TaskGroup | None = None
         self.own_keys = own_keys
         self._own_path: bytes | None = None
+        self._settling: asyncio.Future[bool] | None = None
+
+    async def settled(self, timeout_s: float = PEERS_WAIT_S) -> bool:
+        """Once: wait until every boat whose token is there now is in the book with its route.
+
+        True when they all are (none there: at once), False after `timeout_s` wall seconds (logged).
+        Later calls return the first call's answer at once: only the first plan waits.
+        """
+        if self._settling is None:
+            self._settling = asyncio.ensure_future(self._wait_for_peers(timeout_s))
+        return await asyncio.shield(self._settling)
+
+    async def _wait_for_peers(self, timeout_s: float) -> bool:
+        waiting: set[str] = set()
+        try:
+            async with asyncio.timeout(timeout_s):
+                keys = await asyncio.to_thread(
+                    alive_now, self.bus.session, f"{self.prefix}/*/alive", timeout_s
+                )
+                waiting = {v for k in keys if (v := vehicle_of(k, self.prefix, "alive")) is not None}
+                waiting.discard(self.routes.own_id)
+                while True:
+                    self.changed.clear()
+                    waiting = {v for v in waiting if not self._in_book(v)}
+                    if not waiting:
+                        return True
+                    await self.changed.wait()
+        except TimeoutError:
+            logger.info(
+                "fleet: first plan without %s (no route heard within %.1f s)",
+                ", ".join(sorted(waiting)) or "the boats there (no liveliness answer)",
+                timeout_s,
+            )
+        except (zenoh.ZError, RuntimeError) as exc:  # the session closing: plan with what was heard
+            logger.info("fleet: asking which boats are there failed (%s)", exc)
+        return False
+
+    async def first_planner(
+        self, inner: Planner, coordination: CoordinationOptions, vehicle_id: str
+    ) -> Planner:
+        """`inner` planning around the boats there once `settled()`: a resumed boat's first plan.
+
+        That plan is made in the daemon before the replanner runs (`MissionRunner.begin`); it is
+        recorded like every plan among the others (`planned`).
+        """
+        await self.settled()
+        among = FleetPlanner(inner, coordination, vehicle_id)  # type: ignore[arg-type]
+        among.set_peers(self.peers())
+        return _Recorded(among, self)
+
+    def _in_book(self, vehicle_id: str) -> bool:
+        """`vehicle_id` is planned around (alive, a route heard), or will never be (past `max_peers`)."""
+        boat = self.routes.heard.get(vehicle_id)
+        if boat is None:
+            return len(self.routes.heard) >= self.routes.max_peers
+        return boat.alive and boat.route is not None
 
     def peers(self) -> tuple[PeerRoute, ...]:
         """The boats the next plan is made around (on the loop: the book changes only here)."""

@@ -9,6 +9,7 @@ follower holds the boat at the end of its route until the plan comes). Those rul
 
 In a fleet (`fleet`, a `FleetPeers`: `missiond.mission.fleet_routes.FleetListener`) each plan is made
 around the other boats heard at that moment: asked on the loop, passed to the planner's `plan_among`.
+The first plan first awaits `fleet.settled()` (bounded): the boats already there are heard by then.
 """
 
 from __future__ import annotations
@@ -65,6 +66,10 @@ class FleetPeers(Protocol):
         """The boats to plan around now (called on the loop)."""
         ...
 
+    async def settled(self) -> bool:
+        """Wait (bounded) until the boats there now are heard; the first plan awaits it."""
+        ...
+
     def planned(self, route: Route, start: NDArray[np.float64], peers: Sequence[PeerRoute]) -> None:
         """A plan made from `start` around `peers`."""
         ...
@@ -118,6 +123,7 @@ class Replanner:
         self.speed_mps = speed_mps
         self.clock_scale = clock_scale
         self._plan_wall_s: deque[float] = deque(maxlen=5)
+        self._fleet_settled = False
 
     @property
     def route(self) -> NDArray[np.float64]:
@@ -172,6 +178,9 @@ class Replanner:
             return None
         start = self.route[-1]
         budget_m = self._budget_left_m()
+        if self.fleet is not None and not self._fleet_settled:
+            self._fleet_settled = True  # only the first plan waits: later ones hear the boats live
+            await self.fleet.settled()
         began = time.monotonic()
         peers = self.fleet.peers() if self.fleet is not None else ()
         try:

@@ -253,7 +253,11 @@ class MissionRunner:
         )
         budget_left_m = mission.budget_m - self.point.offset_m
         model = belief.model if belief is not None else None
-        route = initial_route(plan, self.workspace, self.planner, start, model, budget_left_m)
+        planner = self.planner
+        if model is not None and parts.fleet is not None:  # resumed in a fleet: among the boats there
+            coordination = self.config.fleet.coordination()
+            planner = await parts.fleet.first_planner(planner, coordination, mission.vehicle_id)
+        route = initial_route(plan, self.workspace, planner, start, model, budget_left_m)
         parts.replanner.set_initial(route)
         self.status.phase = "surveying" if belief is None else "mapping"
         await parts.follower.start(route.waypoints.tolist())

@@ -13,6 +13,7 @@ import json
 import math
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -30,14 +31,17 @@ from missiond.mission.fleet_routes import (
     parse_pose,
     route_to_come,
 )
+from missiond.mission.initial_survey import SurveyPlan, initial_route
 from missiond.mission.mapper import Belief
 from missiond.mission.planner_process import ProcessPlanner
+from missiond.mission.replanner import Replanner
 from missiond.mission.status import MissionStatus
-from missiond.planning import InformativeRRTStar, PlanningError, RRTStarOptions, Workspace
+from missiond.planning import InformativeRRTStar, PlanInfo, PlanningError, Route, RRTStarOptions, Workspace
 from missiond.planning.fleet import CoordinationOptions, FleetPlanner, PeerRoute, min_separation_m
 from missiond.ports import free_tcp_port
 from missiond.vehicle.geodesy import LocalFrame
 from tests.daemon.support import REPO_ROOT, eventually
+from tests.daemon.test_replanner import StandInFollower
 
 PREFIX = "fleet"
 TIMEOUT_S = 10.0
@@ -301,6 +305,85 @@ async def test_the_route_of_a_boat_already_under_way_is_asked_for(router: str) -
             await eventually("usv2's route asked", lambda: len(here.listener.peers()) == 1, timeout_s=WAIT_S)
             [peer] = here.listener.peers()
             np.testing.assert_allclose(peer.waypoints, SOUTH_NORTH)
+
+
+@pytest.mark.network
+async def test_settled_waits_for_the_route_of_a_boat_already_there(router: str) -> None:
+    """A boat under way (token and `path` queryable): `settled()` returns once its route is in the book."""
+    async with _client(router) as there:
+        there.serve(f"{PREFIX}/usv2/path", lambda _: _path(SOUTH_NORTH))
+        there.declare_alive(f"{PREFIX}/usv2/alive")
+        async with _listening(router) as here:
+            assert await here.listener.settled(timeout_s=WAIT_S)
+            [peer] = here.listener.peers()  # at once: no other wait between
+            np.testing.assert_allclose(peer.waypoints, SOUTH_NORTH)
+            assert await here.listener.settled(timeout_s=0.0)  # asked once: the first answer
+
+
+@pytest.mark.network
+async def test_settled_gives_up_on_a_boat_without_a_route_and_a_lone_boat_waits_for_nobody(
+    router: str,
+) -> None:
+    """A token with no route yet: False after the bound (the plan goes on); nobody there: True."""
+    async with _listening(router, "usv3") as lone:
+        assert await lone.listener.settled(timeout_s=WAIT_S)  # no token but its own: nothing to wait for
+    async with _client(router) as there:
+        there.declare_alive(f"{PREFIX}/usv2/alive")
+        async with _listening(router) as here:
+            await _seen_alive(here.listener, "usv2")  # the router knows the token: the query sees it
+            assert not await here.listener.settled(timeout_s=0.5)
+            assert here.listener.peers() == ()
+            there.put(f"{PREFIX}/usv2/path", _path(SOUTH_NORTH))  # its route, later: heard live
+            await eventually("usv2's route", lambda: len(here.listener.peers()) == 1, timeout_s=WAIT_S)
+
+
+@pytest.mark.network
+async def test_the_first_plan_is_made_around_the_boats_already_there(router: str) -> None:
+    """The replanner's first plan, asked as soon as the listener runs, is made among usv2's route."""
+    async with _client(router) as there:
+        there.serve(f"{PREFIX}/usv2/path", lambda _: _path(SOUTH_NORTH))
+        there.declare_alive(f"{PREFIX}/usv2/alive")
+        async with _listening(router) as here:
+            follower = StandInFollower(here.clock)
+            routes: list[np.ndarray] = []
+            replanner = Replanner(
+                _planner(),
+                cast(Any, follower),
+                here.clock,
+                here.status,
+                belief=_UnknownBeyond,
+                replan_at_fraction=0.7,
+                budget_m=400.0,
+                on_route=lambda route, whole: routes.append(whole),
+                fleet=here.listener,
+            )
+            replanner.set_initial(Route(np.array([[30.0, 40.0], [38.0, 40.0]]), PlanInfo(planner="survey")))
+            follower.set_path(replanner.route.tolist())
+            route = await replanner.replan_once()
+            assert route is not None
+            assert route.waypoints.shape[0] > 1
+            assert here.status.fleet_plans_among_peers == 1
+            [peer] = here.listener.peers()
+            assert min_separation_m(route.waypoints, peer) >= SEPARATION_M - 0.5
+
+
+@pytest.mark.network
+async def test_a_resumed_boats_first_plan_is_made_around_the_boats_already_there(router: str) -> None:
+    """`MissionRunner.begin` on a resumed belief: `first_planner` plans among usv2, recorded as such."""
+    async with _client(router) as there:
+        there.serve(f"{PREFIX}/usv2/path", lambda _: _path(SOUTH_NORTH))
+        there.declare_alive(f"{PREFIX}/usv2/alive")
+        async with _listening(router) as here:
+            inner = _planner().inner
+            coordination = CoordinationOptions(separation_m=SEPARATION_M)
+            planner = await here.listener.first_planner(inner, coordination, "usv1")
+            survey = SurveyPlan(40.0, 10.0, 1.0, seed=0)
+            start = np.array([38.0, 40.0])
+            route = initial_route(survey, inner.workspace, planner, start, _UnknownBeyond(), 150.0)
+            [peer] = here.listener.peers()
+            assert route.info.planner == "InformativeRRTStar"  # a plan, not the survey
+            assert min_separation_m(route.waypoints, peer) >= SEPARATION_M - 0.5
+            assert here.status.fleet_plans_among_peers == 1
 
 
 @pytest.mark.network

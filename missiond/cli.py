@@ -84,7 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_client(status)
     status.add_argument("--json", action="store_true", help="print the status JSON (one object a line)")
     status.add_argument("--watch", action="store_true", help="repeat every second until interrupted")
-    status.add_argument("--fleet", action="store_true", help="every boat under the prefix, one row a boat")
+    status.add_argument(
+        "--fleet", action="store_true", help="every boat under the fleet's prefix, one row a boat"
+    )
     status.set_defaults(handler=cmd_status)
 
     fetch = commands.add_parser("map", parents=[common], help="fetch the live map over zenoh")
@@ -189,8 +191,10 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     try:
         options = client_options(config.zenoh, args.connect)
+        # Every boat of the fleet serves its status under fleet.key_prefix, whatever its own prefix.
+        prefix = config.fleet.prefix(config.zenoh.key_prefix) if args.fleet else ""
         while True:
-            statuses = fetch_status(options, None if args.fleet else args.vehicle)
+            statuses = fetch_status(options, None if args.fleet else args.vehicle, prefix)
             statuses.sort(key=lambda s: str(s.get("vehicle_id")))
             if args.fleet and not args.json:  # one row a boat
                 print(format_fleet(statuses) + "\n", flush=True)
@@ -222,7 +226,10 @@ def cmd_map(args: argparse.Namespace) -> int:
     try:
         options = client_options(config.zenoh, args.connect)
         vehicle = args.vehicle or config.mission.vehicle_id
-        grid, path = fetch_map(options, vehicle, args.res, args.layer, fleet=args.fleet)
+        fleet_prefix = config.fleet.prefix(config.zenoh.key_prefix)  # where the other boats' routes are
+        grid, path = fetch_map(
+            options, vehicle, args.res, args.layer, fleet=args.fleet, fleet_prefix=fleet_prefix
+        )
         write_map(grid, path, args.out, frame=_frame_for(args.out, config))
     except (ClientError, OSError) as exc:
         print(f"missiond map: {exc}", file=sys.stderr)

@@ -92,21 +92,32 @@ FLEET_WAIT_S = 2.0
 status queryable has answered, so this is only paid when a boat is slow (a loaded machine)."""
 
 
-def fetch_status(options: ZenohOptions, vehicle: str | None) -> list[dict[str, Any]]:
-    """The status of one vehicle, or of every vehicle reachable under the prefix."""
-    selector = f"{options.key_prefix}/{vehicle or '*'}/status"
+def fetch_status(options: ZenohOptions, vehicle: str | None, prefix: str = "") -> list[dict[str, Any]]:
+    """The status of one vehicle, or of every vehicle reachable under `prefix` (default the options').
+
+    A fleet's boats serve their status under the fleet's prefix too (`fleet.key_prefix`), whatever
+    their own `zenoh.key_prefix`: `status --fleet` asks there.
+    """
+    selector = f"{prefix or options.key_prefix}/{vehicle or '*'}/status"
     wait_s = 0.5 if vehicle else FLEET_WAIT_S  # every boat, not the first to answer within 0.5 s
     with _session(options) as session:
         return [json.loads(payload) for _, payload in _ask(session, selector, wait_s=wait_s)]
 
 
 def fetch_map(
-    options: ZenohOptions, vehicle: str, res: int, layer: str, *, fleet: bool = False
+    options: ZenohOptions,
+    vehicle: str,
+    res: int,
+    layer: str,
+    *,
+    fleet: bool = False,
+    fleet_prefix: str = "",
 ) -> tuple[bytes, dict[str, Any]]:
     """The map's `.npz` bytes and the path (waypoints, track) of one vehicle.
 
-    With `fleet`, the path also holds `fleet`: every other boat's path under the prefix, by vehicle
-    (a boat of a fleet sharing samples serves the fleet's map: this draws every boat on it).
+    With `fleet`, the path also holds `fleet`: every other boat's path under `fleet_prefix` (default the
+    options' prefix), by vehicle (a boat of a fleet sharing samples serves the fleet's map: this draws
+    every boat on it).
     """
     prefix = f"{options.key_prefix}/{vehicle}"
     with _session(options) as session:
@@ -118,7 +129,7 @@ def fetch_map(
         except ClientError:
             path = {}
         if fleet:
-            path["fleet"] = _other_paths(session, options.key_prefix, vehicle)
+            path["fleet"] = _other_paths(session, fleet_prefix or options.key_prefix, vehicle)
     return grid, path
 
 

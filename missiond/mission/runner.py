@@ -217,6 +217,9 @@ class MissionRunner:
         mapper.on_update = lambda belief: self._on_update(belief, report, reporter)
         desk = command_desk(follower, clock)
         reporter.serve(desk.answer if config.zenoh.allow_commands else None)
+        fleet_keys = VehicleKeys(config.fleet.prefix(config.zenoh.key_prefix), config.mission.vehicle_id)
+        if config.fleet.share and fleet_keys != self.keys:  # `status --fleet` looks under the fleet's
+            bus.serve(fleet_keys.status, lambda _: reporter.snapshot)
         parts = (link, sitl, bus, report, follower, mapper, ingest, reporter, replanner, gcs, desk)
         return MissionParts(*parts, fleet=fleet, fleet_samples=shared)
 

@@ -34,7 +34,7 @@ class FleetOptions(Options):
     With `share = []` (the default) a boat maps alone, as before fleets. `"samples"` learns every
     boat's accepted samples into one map, `"routes"` plans around the other boats' routes (their
     samples to come, and `separation_m`). A boat whose liveliness token has been gone for
-    `peer_timeout_s` is dropped from the plan; its samples stay in the map.
+    `peer_timeout_s` mission seconds is dropped from the plan; its samples stay in the map.
     """
 
     key_prefix: str = option(
@@ -44,7 +44,7 @@ class FleetOptions(Options):
         [], doc='what the boats share: "samples" (one map), "routes" (plans that spread them); [] alone'
     )
     peer_timeout_s: float = option(
-        10.0, 0.0, 3600.0, open_low=True, doc="a boat silent (no liveliness) this long leaves the plan"
+        10.0, 0.0, 3600.0, open_low=True, doc="mission seconds a boat without liveliness stays in the plan"
     )
     history_chunk: int = option(
         500, 1, 10_000, doc="samples in one reply of a boat's sample history (a catch-up asks again for more)"

@@ -38,7 +38,9 @@ def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("bench") / "quick"
-    done = bench(out)
+    # two worker processes: the suite's critical path (the other xdist worker's daemon tests leave a core idle
+    # much of the time), and the runs' numbers do not depend on which process flies them
+    done = bench(out, "--jobs", "2")
     assert done.returncode == 0, done.stderr[-3000:]
     assert "4 run(s) done" in done.stdout
     return out, json.loads((out / "results.json").read_text())
@@ -94,7 +96,7 @@ def test_quick_resumes_and_repeats_to_the_bit(quick: tuple[Path, dict[str, Any]]
     again = bench(out)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "0 run(s) done, 4 kept" in again.stdout
-    fresh = bench(tmp_path / "fresh", "--planners", "rigtree")
+    fresh = bench(tmp_path / "fresh", "--planners", "rrtstar")  # ours, and the quickest of the four
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     before = {r["run_id"]: r for r in results["runs"]}
     for run in json.loads((tmp_path / "fresh" / "results.json").read_text())["runs"]:

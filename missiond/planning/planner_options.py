@@ -15,6 +15,7 @@ from typing import Any, Literal, get_args, get_type_hints
 
 from missiond.options import InvalidOptionError, Options, option
 from missiond.planning.lawnmower import LawnmowerOptions
+from missiond.planning.objective import OBJECTIVES
 from missiond.planning.protocol import Planner
 from missiond.planning.random_planner import RandomPlannerOptions
 from missiond.planning.rig_tree import RIGTreeOptions
@@ -59,6 +60,8 @@ class PlannerOptions(Options):
         doc='score S by the route on to x* ("x_star", measured better on the Swan window) or alone '
         '("none", the paper)',
     )
+    objective: Literal["entropy", "variance", "gradient"] = _like(RRTStarOptions, "objective")
+    gradient_weight: float = _like(RRTStarOptions, "gradient_weight")
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
     replan_at_fraction: float = option(
         0.7, 0.0, 1.0, open_low=True, doc="replan when this much of the current route is driven"
@@ -71,6 +74,9 @@ class PlannerOptions(Options):
         if self.kind not in kinds:
             allowed = ", ".join(repr(kind) for kind in kinds)
             raise InvalidOptionError("kind", f"{self.kind!r} is not one of {allowed}")
+        if self.objective not in OBJECTIVES:
+            allowed = ", ".join(repr(name) for name in OBJECTIVES)
+            raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
 
     def rrt_star(self) -> RRTStarOptions:
         """The options of `InformativeRRTStar`."""
@@ -81,6 +87,8 @@ class PlannerOptions(Options):
             step_m=self.step_m,
             rewire_radius_m=self.rewire_radius_m,
             completion=self.completion,
+            objective=self.objective,
+            gradient_weight=self.gradient_weight,
             seed=self.seed,
         )
 

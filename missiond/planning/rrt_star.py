@@ -23,6 +23,9 @@ Choices beyond the paper, each an option:
   does), so the path is long enough for the next replan to finish before the boat reaches its end;
   the last plan (budget below r) must spend the budget, to within a step (or a tenth of it).
 - Nodes beyond min(r, budget) are not added, so every node counts toward the choice of S.
+- `objective` (default `"entropy"`, the paper) is what is averaged along the route: the entropy, the
+  posterior variance (`"variance"`) or the variance weighted by the mean's slope (`"gradient"`); see
+  `missiond.planning.objective`. H is still what `info.mean_entropy_nats` reports.
 - `completion="x_star"` scores each candidate S by the mean entropy of the route root -> S -> x*, the
   straight segment on to x* sampled at `completion_points` points (with length weighting only). The
   paper's score sees only the r-disc: with r small against the workspace, the best path in the disc
@@ -52,8 +55,9 @@ from numpy.typing import NDArray
 
 from missiond.options import InvalidOptionError, Options, option
 from missiond.planning.acquisition import AcquisitionOptions, maximise_entropy
-from missiond.planning.entropy import entropy_at, length_weighted_mean
+from missiond.planning.entropy import length_weighted_mean
 from missiond.planning.errors import PlanningError
+from missiond.planning.objective import OBJECTIVES, ObjectiveName, objective_at
 from missiond.planning.protocol import Belief, PointLike
 from missiond.planning.request import PlanRequest
 from missiond.planning.route import Route
@@ -98,6 +102,13 @@ class RRTStarOptions(Options):
     completion_points: int = option(8, 1, 256, doc="entropy samples on each straight completion to x*")
     max_iterations_factor: int = option(10, 1, None, doc="at most this many times n_max growth steps")
     warm_start: bool = option(False, doc="reuse the subtree below S when the next start is S")
+    objective: ObjectiveName = option(
+        "entropy",
+        doc="averaged along the route: the paper's entropy, the variance, or slope-weighted variance",
+    )
+    gradient_weight: float = option(
+        1.0, 0.0, None, doc='"gradient" objective: kappa in var * (1 + kappa * slope^2)'
+    )
     acquisition: AcquisitionOptions = field(default_factory=AcquisitionOptions)
 
     def __post_init__(self) -> None:
@@ -108,6 +119,9 @@ class RRTStarOptions(Options):
             )
         if self.completion not in ("none", "x_star"):
             raise InvalidOptionError("completion", f"{self.completion!r} is not one of 'none', 'x_star'")
+        if self.objective not in OBJECTIVES:
+            allowed = ", ".join(repr(name) for name in OBJECTIVES)
+            raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
         if self.entropy_weighting not in ("length", "node"):
             raise InvalidOptionError(
                 "entropy_weighting", f"{self.entropy_weighting!r} is not one of 'length', 'node'"
@@ -154,13 +168,13 @@ class InformativeRRTStar:
         tree = self._initial_tree(root, limit)
         self._grow(tree, ws, acq.x_star, limit, watch)
         with watch("gp_predict"):
-            entropy = entropy_at(belief, tree.xy[: tree.n])
+            entropy, value = self._values(belief, tree.xy[: tree.n])
         with watch("select"):
-            h = self._cumulative_entropy(tree, entropy)
+            h = self._cumulative_entropy(tree, value)
         completion = None
         if opts.completion == "x_star" and opts.entropy_weighting == "length":
             with watch("gp_predict"):
-                completion = self._completion(tree, ws, belief, acq.x_star, entropy)
+                completion = self._completion(tree, ws, belief, acq.x_star, value)
         with watch("select"):
             last = request.budget_m < opts.decision_radius_m  # the budget, not r, bounds this plan
             best = self._choose(tree, h, limit, completion, last)
@@ -190,6 +204,13 @@ class InformativeRRTStar:
             path.info.seconds,
         )
         return path
+
+    def _values(
+        self, belief: Belief, xs: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(entropy, objective value) at `xs`: the score's value and the entropy the route reports."""
+        opts = self.options
+        return objective_at(belief, xs, opts.objective, opts.gradient_weight, 0.5 * opts.step_m)
 
     # --- growth --------------------------------------------------------------------------------------
 
@@ -293,7 +314,7 @@ class InformativeRRTStar:
         ws: Workspace,
         belief: Belief,
         x_star: NDArray[np.float64],
-        node_entropy: NDArray[np.float64],
+        node_value: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Per node v: the length |v - x*| and the entropy integral of the straight segment v -> x*.
 
@@ -307,13 +328,13 @@ class InformativeRRTStar:
         xy = tree.xy[: tree.n]
         fractions = (np.arange(k) + 0.5) / k
         points = (xy[:, None, :] + fractions[None, :, None] * (x_star - xy)[:, None, :]).reshape(-1, 2)
-        entropy = entropy_at(belief, points).reshape(tree.n, k)
+        value = self._values(belief, points)[1].reshape(tree.n, k)
         # Points on land or in an obstacle are never sampled and their variance stays high: counted,
         # they would draw the boat toward obstacles. A segment with no free point counts as its start.
         free = ws.points_free(points).reshape(tree.n, k)
         count = free.sum(axis=1)
-        summed = np.where(free, entropy, 0.0).sum(axis=1)
-        mean = np.where(count > 0, summed / np.maximum(count, 1), node_entropy)
+        summed = np.where(free, value, 0.0).sum(axis=1)
+        mean = np.where(count > 0, summed / np.maximum(count, 1), node_value)
         length = np.linalg.norm(x_star - xy, axis=1)
         return length, length * mean
 

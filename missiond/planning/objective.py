@@ -1,0 +1,101 @@
+"""What the informative RRT* maximises along a route: entropy (the paper), variance, or expected error.
+
+Every objective is a value per point, averaged along the route (length-weighted), so a route's score
+is its mean value per metre, as the paper's I(v) = h(v) / d(v):
+
+- `"entropy"` (the paper): H(x) = 1/2 log(2 pi e var(x)). The log makes a tenfold drop in variance
+  worth the same anywhere: thinning the gap between two tracks from var 0.01 to 0.001 scores as
+  much as mapping unseen water from 1 to 0.1, so late in a survey the route may refine what is
+  known and leave an unvisited region unvisited.
+- `"variance"`: var(x) itself, the expected squared error of the map at x under the model. The
+  sum of the variances over the area is the model's expected MSE, so a route through unseen water
+  (var near the outputscale) beats refining a gap between tracks (var near the noise).
+- `"gradient"`: var(x) * (1 + kappa * g(x)^2), g(x)^2 = sum_i (l_i d mu / d x_i)^2 / s, the mean's
+  slope in prior standard deviations per lengthscale (l the learned lengthscales, s the outputscale).
+  Where the map says the bed varies, an error in position or in a missed feature costs more, so
+  samples there are worth more; where the map falls back to its flat mean, g = 0 and the weight is 1.
+  The slope is taken by central differences of the posterior mean (4 more points per point).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from missiond.planning.entropy import PREDICT_CHUNK, entropy_from_variance, validated_variance
+from missiond.planning.errors import PlanningError
+from missiond.planning.protocol import Belief
+
+ObjectiveName = Literal["entropy", "variance", "gradient"]
+"""The informative planner's value per point (see the module docstring)."""
+
+OBJECTIVES: tuple[ObjectiveName, ...] = ("entropy", "variance", "gradient")
+
+_BELIEF_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticError)
+_FD_OFFSETS = np.array([(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
+
+
+def _predict(belief: Belief, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Mean and validated variance at `points` (n, 2), in chunks; a failing belief raises PlanningError."""
+    means, variances = [], []
+    for lo in range(0, points.shape[0], PREDICT_CHUNK):
+        batch = points[lo : lo + PREDICT_CHUNK]
+        try:
+            mean, var = belief.predict(batch)
+        except _BELIEF_ERRORS as exc:
+            raise PlanningError(f"belief.predict failed on {batch.shape[0]} points: {exc}") from exc
+        if hasattr(mean, "detach"):
+            mean = mean.detach().cpu().numpy()
+        mean_arr = np.asarray(mean, dtype=np.float64).reshape(-1)
+        if mean_arr.size != batch.shape[0] or not np.all(np.isfinite(mean_arr)):
+            raise PlanningError(f"belief returned a broken mean for {batch.shape[0]} query points")
+        means.append(mean_arr)
+        variances.append(validated_variance(var, batch.shape[0]))
+    return np.concatenate(means), np.concatenate(variances)
+
+
+def _slope_scale(belief: Belief) -> tuple[NDArray[np.float64], float] | None:
+    """(lengthscales (2,), outputscale) of a GP belief, read by name; None for any other belief."""
+    hyper = getattr(belief, "hyperparameters", None)
+    lengthscale = getattr(hyper, "lengthscale_m", None)
+    outputscale = getattr(hyper, "outputscale", None)
+    if lengthscale is None or not isinstance(outputscale, int | float):
+        return None
+    ell = np.asarray(lengthscale, dtype=np.float64).reshape(-1)
+    if ell.size != 2 or not np.all(np.isfinite(ell)) or not math.isfinite(outputscale) or outputscale <= 0:
+        return None
+    return ell, float(outputscale)
+
+
+def objective_at(
+    belief: Belief,
+    xs: NDArray[np.float64],
+    name: ObjectiveName = "entropy",
+    gradient_weight: float = 1.0,
+    step_m: float = 1.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(entropy in nats, objective value) at every row of `xs` (n, 2), from one batched predict."""
+    points = np.ascontiguousarray(np.asarray(xs, dtype=np.float64).reshape(-1, 2))
+    n = points.shape[0]
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    if name != "gradient":
+        _, var = _predict(belief, points)
+        entropy = entropy_from_variance(var)
+        return entropy, (entropy if name == "entropy" else var)
+    stencil = (points[:, None, :] + step_m * _FD_OFFSETS[None, :, :]).reshape(-1, 2)
+    mean, var_all = _predict(belief, stencil)
+    mean = mean.reshape(n, 5)
+    var = var_all.reshape(n, 5)[:, 0]
+    entropy = entropy_from_variance(var)
+    scale = _slope_scale(belief)
+    if scale is None:
+        return entropy, var
+    ell, outputscale = scale
+    dx = (mean[:, 1] - mean[:, 2]) / (2.0 * step_m)
+    dy = (mean[:, 3] - mean[:, 4]) / (2.0 * step_m)
+    slope2 = ((ell[0] * dx) ** 2 + (ell[1] * dy) ** 2) / outputscale
+    return entropy, var * (1.0 + gradient_weight * slope2)

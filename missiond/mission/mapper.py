@@ -12,7 +12,9 @@ Three loops under one TaskGroup:
   its samples back; a reply that fails a check restarts the worker from the last good checkpoint.
 - `_supervise`: a worker that died (kill -9) or has not answered within `mission.worker_timeout_s` while
   batches wait is killed and started again from the newest checkpoint; every batch it had not answered is
-  sent again (the worker skips ids it has learned, so nothing is learned twice).
+  sent again (the worker skips ids it has learned, so nothing is learned twice). From the restart's
+  first step no reply is taken until the new pid is set, and a reply whose state was restoring when
+  the restart began is dropped: the new worker starts from the batches then in flight.
 
 Both keys are on the public bus, so both ways are sealed (`missiond.bus.sealed`) under a secret drawn
 for this run and handed to the worker through the spawn pipe. A message that is not sealed, forged or
@@ -138,6 +140,8 @@ class Mapper:
         """Each worker's own refusals (cumulative in its replies), by pid."""
         self._fault: str | None = None
         """Why the current worker must be restarted (an authentic reply that failed a check)."""
+        self._replacing = False
+        """A restart is under way: no reply is taken until the new worker's pid is the status's."""
         status.inducing_cap = inducing_cap(config)
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -299,8 +303,12 @@ class Mapper:
             total.update(counts)
         self.status.worker_rejected_messages = dict(sorted(total.items()))
 
+    def _replaced(self, reply: WorkerReply) -> bool:
+        """`reply` is of a worker being or already replaced (see `_take`)."""
+        return self._replacing or reply.pid != self.status.worker_pid
+
     async def _take(self, reply: WorkerReply) -> None:
-        if reply.pid != self.status.worker_pid:
+        if self._replaced(reply):
             # A replaced worker's late reply: the new worker started from the checkpoint taken before
             # it and learns these batches again, so taking this one would learn them twice.
             return
@@ -339,6 +347,13 @@ class Mapper:
             except Exception as exc:  # whatever the bytes make the loader raise: never a checkpoint
                 logger.warning("posterior of batch %d does not restore: %r", reply.batch_id, exc)
                 problem = "state does not restore"
+            if self._replaced(reply):
+                # A restart began while the state restored (seconds under load): the new worker was told
+                # to start from the batches in flight before this reply, and learns them again. Settled
+                # now, they would be gone from the resend it waits for: no update until the next stall
+                # restart, or its reply refused ("batch ids not awaited") and one more restart.
+                logger.info("posterior of batch %d dropped: its worker is being replaced", reply.batch_id)
+                return
         if model is None:
             self._refuse(reply, problem or "state does not restore")
             return
@@ -449,8 +464,17 @@ class Mapper:
 
     async def _restart(self) -> None:
         self._fault = None
-        await self._stop_worker()
-        await self._start_worker()
+        # No reply is taken from here until the new worker's pid is set: the new worker's first batch
+        # is the oldest in flight when it is started, and a late reply of the old one settling batches
+        # meanwhile would leave it waiting for a batch never sent again.
+        self._replacing = True
+        try:
+            if self._settling is not None:  # a reply taken before this: settled first, in the new spec
+                await asyncio.gather(asyncio.shield(self._settling), return_exceptions=True)
+            await self._stop_worker()
+            await self._start_worker()
+        finally:
+            self._replacing = False
         # Counted with the new pid in the same step: a status published while the new process starts
         # (seconds under load) must not say "restarted" beside the old worker's pid.
         self.status.worker_restarts += 1

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import math
 import os
 import signal
@@ -21,10 +22,12 @@ import pytest
 from missiond.bus import ZenohBus
 from missiond.clock import LockstepClock
 from missiond.config import MissionConfig, load_config
+from missiond.gp import ExactGP
 from missiond.mission.mapper import Belief, Mapper
 from missiond.mission.samples import Reading, SampleLedger, Validator
 from missiond.mission.status import MissionStatus
 from missiond.mission.store import MissionStore
+from missiond.mission.worker import WorkerReply
 from missiond.planning import Workspace
 from missiond.ports import free_tcp_port
 from tests.daemon.support import eventually
@@ -188,3 +191,44 @@ async def test_final_update_learns_the_last_samples_and_every_batch_in_flight(tm
         checkpoint = rig.store.latest_checkpoint()
         assert checkpoint is not None
         assert (checkpoint.batch_id, checkpoint.samples_used) == (2, 45)
+
+
+async def test_a_reply_restoring_while_its_worker_is_replaced_settles_nothing(tmp_path: Path) -> None:
+    """A restart begins while an old worker's posterior restores: that reply is dropped, its batch stays in
+    flight for the new worker (started from it), and the new worker's own reply of it is taken."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    config = load_config(None, [f'zenoh.listen=["{endpoint}"]', 'zenoh.mode="peer"'])
+    ledger = SampleLedger(Validator(BOUNDS, (-50.0, 50.0), fix_max_age_s=2.0))
+    store = MissionStore.open(tmp_path / "state", resume=False)
+    status = MissionStatus("usv1")
+    async with ZenohBus(config.zenoh) as bus:
+        mapper = Mapper(config, LockstepClock(), ledger, store, bus, status, WORKSPACE)
+        rig = Rig(mapper, config, LockstepClock(), ledger, store, status)
+        rig.offer(20)
+        store.add_samples(ledger.take_unsaved())
+        batch = ledger.take_batch()
+        assert batch is not None
+        model = ExactGP(learn_hyperparameters=False)
+        model.update(batch.xy, batch.values)
+        status.worker_pid = 4242  # the worker that learned it (the reply is its; no process needed)
+        reply = WorkerReply(
+            batch.batch_id, ok=True, pid=4242, n_batch=20, merged_ids=[1], learned_ids=[1],
+            state=model.state_bytes(),
+        )  # fmt: skip
+        taking = asyncio.create_task(mapper._take(reply))
+        await asyncio.sleep(0)  # it restores the state in a thread now
+        restarting = asyncio.create_task(mapper._restart())  # its first step runs before `taking` resumes
+        try:
+            await taking
+            await restarting
+            assert [b.batch_id for b in ledger.in_flight()] == [1]  # what the new worker starts from
+            assert mapper.belief is None
+            assert (status.gp_updates, status.samples_used) == (0, 0)
+            assert status.worker_pid not in (0, 4242)
+            await mapper._take(dataclasses.replace(reply, pid=status.worker_pid))  # the new one's
+            assert ledger.in_flight() == []
+            assert mapper.belief is not None
+            assert (mapper.belief.batch_id, status.gp_updates, status.samples_used) == (1, 1, 20)
+        finally:
+            await mapper._stop_worker()
+            store.close()

@@ -60,6 +60,8 @@ class PlannerOptions(Options):
         doc='score S by the route on to x* ("x_star", measured better on the Swan window) or alone '
         '("none", the paper)',
     )
+    completion_blocked: Literal["skip", "cut"] = _like(RRTStarOptions, "completion_blocked")
+    final_horizon_m: float | None = _like(RRTStarOptions, "final_horizon_m")
     objective: Literal["entropy", "variance", "gradient"] = _like(RRTStarOptions, "objective")
     gradient_weight: float = _like(RRTStarOptions, "gradient_weight")
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
@@ -74,6 +76,10 @@ class PlannerOptions(Options):
         if self.kind not in kinds:
             allowed = ", ".join(repr(kind) for kind in kinds)
             raise InvalidOptionError("kind", f"{self.kind!r} is not one of {allowed}")
+        if self.completion_blocked not in ("skip", "cut"):
+            raise InvalidOptionError(
+                "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
+            )
         if self.objective not in OBJECTIVES:
             allowed = ", ".join(repr(name) for name in OBJECTIVES)
             raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
@@ -87,6 +93,8 @@ class PlannerOptions(Options):
             step_m=self.step_m,
             rewire_radius_m=self.rewire_radius_m,
             completion=self.completion,
+            completion_blocked=self.completion_blocked,
+            final_horizon_m=self.final_horizon_m,
             objective=self.objective,
             gradient_weight=self.gradient_weight,
             seed=self.seed,

@@ -26,6 +26,10 @@ Choices beyond the paper, each an option:
 - `objective` (default `"entropy"`, the paper) is what is averaged along the route: the entropy, the
   posterior variance (`"variance"`) or the variance weighted by the mean's slope (`"gradient"`); see
   `missiond.planning.objective`. H is still what `info.mean_entropy_nats` reports.
+- `final_horizon_m` (unset by default): once the budget left is at most this, a plan may span all of
+  it (r grows to the budget, `n_max` in proportion, up to `final_nodes_factor` times; S at least
+  `min_path_fraction` of it away), so the end of the survey is chosen over routes that reach the
+  largest unmapped area instead of r-long pieces that each fill the nearest gap.
 - `completion="x_star"` scores each candidate S by the mean entropy of the route root -> S -> x*, the
   straight segment on to x* sampled at `completion_points` points (with length weighting only). The
   paper's score sees only the r-disc: with r small against the workspace, the best path in the disc
@@ -100,8 +104,19 @@ class RRTStarOptions(Options):
         "none", doc="score S alone (the paper), or by the route root -> S -> x* (straight on to x*)"
     )
     completion_points: int = option(8, 1, 256, doc="entropy samples on each straight completion to x*")
+    completion_blocked: Literal["skip", "cut"] = option(
+        "skip",
+        doc="completion points in obstacles or on land: skipped (the rest counts), or the completion "
+        "ends at the first one",
+    )
     max_iterations_factor: int = option(10, 1, None, doc="at most this many times n_max growth steps")
     warm_start: bool = option(False, doc="reuse the subtree below S when the next start is S")
+    final_horizon_m: float | None = option(
+        None, 0.0, None, open_low=True, doc="with at most this budget left, one plan spans all of it"
+    )
+    final_nodes_factor: float = option(
+        4.0, 1.0, 100.0, doc="final_horizon_m: n_max grows with the horizon / r, at most this many times"
+    )
     objective: ObjectiveName = option(
         "entropy",
         doc="averaged along the route: the paper's entropy, the variance, or slope-weighted variance",
@@ -119,6 +134,10 @@ class RRTStarOptions(Options):
             )
         if self.completion not in ("none", "x_star"):
             raise InvalidOptionError("completion", f"{self.completion!r} is not one of 'none', 'x_star'")
+        if self.completion_blocked not in ("skip", "cut"):
+            raise InvalidOptionError(
+                "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
+            )
         if self.objective not in OBJECTIVES:
             allowed = ", ".join(repr(name) for name in OBJECTIVES)
             raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
@@ -161,12 +180,14 @@ class InformativeRRTStar:
         root, watch = request.root, request.watch
         ws = self.workspace.reachable_from(root)
         opts = self.options
-        limit = min(opts.decision_radius_m, request.budget_m)
+        final = opts.final_horizon_m is not None and request.budget_m <= opts.final_horizon_m
+        limit = request.budget_m if final else min(opts.decision_radius_m, request.budget_m)
+        n_max = self._n_max(limit) if final else opts.n_max
         acq = maximise_entropy(ws, belief, self._rng, opts.acquisition)
         watch.add("acquisition", acq.seconds)
         watch.add("acquisition_predict", acq.predict_seconds)
-        tree = self._initial_tree(root, limit)
-        self._grow(tree, ws, acq.x_star, limit, watch)
+        tree = self._initial_tree(root, limit, n_max)
+        self._grow(tree, ws, acq.x_star, limit, watch, n_max)
         with watch("gp_predict"):
             entropy, value = self._values(belief, tree.xy[: tree.n])
         with watch("select"):
@@ -214,29 +235,39 @@ class InformativeRRTStar:
 
     # --- growth --------------------------------------------------------------------------------------
 
-    def _initial_tree(self, root: NDArray[np.float64], limit_m: float) -> Tree:
+    def _n_max(self, limit_m: float) -> int:
+        """Nodes for a final plan `limit_m` long: n_max * limit / r, within [n_max, factor * n_max]."""
+        opts = self.options
+        grown = opts.n_max * max(1.0, min(opts.final_nodes_factor, limit_m / opts.decision_radius_m))
+        return round(grown)
+
+    def _initial_tree(self, root: NDArray[np.float64], limit_m: float, n_max: int) -> Tree:
         warm = self._warm
         if warm is not None and np.allclose(warm.xy[0], root, atol=1e-6):
             pruned = warm.subtree(0, limit_m)
             pruned.xy[0] = root
             return pruned
-        return Tree(root, capacity=self.options.n_max + 1)
+        return Tree(root, capacity=n_max + 1)
 
     def _grow(
-        self, tree: Tree, ws: Workspace, x_star: NDArray[np.float64], limit_m: float, watch: Stopwatch
+        self,
+        tree: Tree,
+        ws: Workspace,
+        x_star: NDArray[np.float64],
+        limit_m: float,
+        watch: Stopwatch,
+        n_max: int,
     ) -> None:
         """Add nodes until n_max (or the iteration cap, when the free space around the root is tight)."""
         opts = self.options
         rng = self._rng
-        radius = (
-            min(opts.decision_radius_m, limit_m) if opts.sampling_radius_m is None else opts.sampling_radius_m
-        )
+        radius = limit_m if opts.sampling_radius_m is None else opts.sampling_radius_m
         root = tree.xy[0].copy()
         samples = np.zeros((0, 2))
         used = 0
         r2 = opts.rewire_radius_m**2
-        for _ in range(opts.max_iterations_factor * opts.n_max):
-            if tree.n >= opts.n_max:
+        for _ in range(opts.max_iterations_factor * n_max):
+            if tree.n >= n_max:
                 break
             if rng.random() < opts.epsilon:
                 target = x_star
@@ -332,11 +363,30 @@ class InformativeRRTStar:
         # Points on land or in an obstacle are never sampled and their variance stays high: counted,
         # they would draw the boat toward obstacles. A segment with no free point counts as its start.
         free = ws.points_free(points).reshape(tree.n, k)
+        length = np.linalg.norm(x_star - xy, axis=1)
+        if self.options.completion_blocked == "cut":
+            return self._cut_completion(free, value, length)
         count = free.sum(axis=1)
         summed = np.where(free, value, 0.0).sum(axis=1)
         mean = np.where(count > 0, summed / np.maximum(count, 1), node_value)
-        length = np.linalg.norm(x_star - xy, axis=1)
         return length, length * mean
+
+    @staticmethod
+    def _cut_completion(
+        free: NDArray[np.bool_], value: NDArray[np.float64], length: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The completion up to its first blocked point only: the line of sight toward x*.
+
+        Why: skipping blocked points leaves a segment behind an obstacle with only its far, unmapped
+        end counted, so the nodes behind an obstacle score as if x* were in view and the boat loiters
+        there (seen with the variance objective, whose contrast is far larger than entropy's).
+        """
+        k = free.shape[1]
+        seen = np.cumprod(free, axis=1).astype(bool)  # True up to the first blocked point
+        count = seen.sum(axis=1)
+        seen_length = length * count / k
+        summed = np.where(seen, value, 0.0).sum(axis=1)
+        return seen_length, seen_length * summed / np.maximum(count, 1)
 
     def _choose(
         self,

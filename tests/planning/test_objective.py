@@ -105,3 +105,36 @@ def test_a_broken_mean_is_refused() -> None:
 
     with pytest.raises(PlanningError, match="mean"):
         objective_at(NanMean(1.0), np.array([[1.0, 1.0]]), "gradient")
+
+
+def test_cut_completion_counts_only_the_line_of_sight_to_x_star() -> None:
+    """A completion blocked at its third of four points counts its first two (half its length); one
+    blocked at its first point counts nothing, one never blocked counts whole."""
+    free = np.array([[True, True, False, True], [False, True, True, True], [True, True, True, True]])
+    value = np.array([[1.0, 3.0, 100.0, 100.0], [100.0, 1.0, 1.0, 1.0], [1.0, 1.0, 1.0, 5.0]])
+    length, integral = InformativeRRTStar._cut_completion(free, value, np.array([8.0, 8.0, 8.0]))
+    np.testing.assert_allclose(length, [4.0, 0.0, 8.0])
+    np.testing.assert_allclose(integral, [4.0 * 2.0, 0.0, 8.0 * 2.0])
+
+
+def test_completion_blocked_is_checked_by_the_planner_table() -> None:
+    """`[planner] completion_blocked` reaches the RRT*; a misspelt value names the option."""
+    assert PlannerOptions(completion_blocked="cut").rrt_star().completion_blocked == "cut"
+    with pytest.raises(InvalidOptionError, match="completion_blocked"):
+        PlannerOptions(completion_blocked="clip")  # type: ignore[arg-type]
+
+
+def test_final_horizon_lets_the_last_plans_reach_past_r(synthetic_ws: Workspace) -> None:
+    """With 80 m left and final_horizon_m = 100, a plan may be up to 80 m long (r = 30 otherwise), and
+    with 200 m left the horizon is r again."""
+    belief = BumpBelief((90.0, 90.0), width_m=8.0)
+    start = (50.0, 50.0)
+    plain = InformativeRRTStar(synthetic_ws, RRTStarOptions(seed=0)).plan(start, belief, 80.0)
+    options = RRTStarOptions(final_horizon_m=100.0, seed=0)
+    final = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 80.0)
+    early = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 200.0)
+    assert plain.length_m <= 30.0 + 1e-9
+    assert early.length_m <= 30.0 + 1e-9
+    assert 30.0 < final.length_m <= 80.0 + 1e-9
+    assert np.linalg.norm(final.end - belief.centre) < np.linalg.norm(plain.end - belief.centre) - 10.0
+    assert final.info.nodes > RRTStarOptions().n_max  # n_max grew with the horizon

@@ -15,11 +15,17 @@ is its mean value per metre, as the paper's I(v) = h(v) / d(v):
   Where the map says the bed varies, an error in position or in a missed feature costs more, so
   samples there are worth more; where the map falls back to its flat mean, g = 0 and the weight is 1.
   The slope is taken by central differences of the posterior mean (4 more points per point).
+
+With a footprint (`footprint_share`), the variance is first multiplied by the share of a disc around
+the point that is free water: a sample informs the map around it, and on the edge of the field or
+beside an obstacle half of that disc is not mapped at all. A stationary GP's variance is highest
+exactly there (its data lie on one side only), so without it the boat is drawn along the boundary.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -76,8 +82,13 @@ def objective_at(
     name: ObjectiveName = "entropy",
     gradient_weight: float = 1.0,
     step_m: float = 1.0,
+    share: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(entropy in nats, objective value) at every row of `xs` (n, 2), from one batched predict."""
+    """(entropy in nats, objective value) at every row of `xs` (n, 2), from one batched predict.
+
+    `share` (n,) in (0, 1], when given, scales the variance the value is computed from (the
+    footprint's free share); the entropy returned is always that of the variance itself.
+    """
     points = np.ascontiguousarray(np.asarray(xs, dtype=np.float64).reshape(-1, 2))
     n = points.shape[0]
     if n == 0:
@@ -85,12 +96,17 @@ def objective_at(
     if name != "gradient":
         _, var = _predict(belief, points)
         entropy = entropy_from_variance(var)
-        return entropy, (entropy if name == "entropy" else var)
+        if share is None:
+            return entropy, (entropy if name == "entropy" else var)
+        scaled = var * share
+        return entropy, (entropy_from_variance(scaled) if name == "entropy" else scaled)
     stencil = (points[:, None, :] + step_m * _FD_OFFSETS[None, :, :]).reshape(-1, 2)
     mean, var_all = _predict(belief, stencil)
     mean = mean.reshape(n, 5)
     var = var_all.reshape(n, 5)[:, 0]
     entropy = entropy_from_variance(var)
+    if share is not None:
+        var = var * share
     scale = _slope_scale(belief)
     if scale is None:
         return entropy, var
@@ -99,3 +115,29 @@ def objective_at(
     dy = (mean[:, 3] - mean[:, 4]) / (2.0 * step_m)
     slope2 = ((ell[0] * dx) ** 2 + (ell[1] * dy) ** 2) / outputscale
     return entropy, var * (1.0 + gradient_weight * slope2)
+
+
+def footprint_share(
+    points_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    xs: NDArray[np.float64],
+    radius_m: float,
+) -> NDArray[np.float64]:
+    """Share of a disc of `radius_m` around each row of `xs` that `points_free` calls free.
+
+    25 probes: the centre and rings at 1/3, 2/3 and 1 of the radius, 8 directions each (staggered).
+    """
+    points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+    stencil = _disc_stencil(radius_m)
+    probe = (points[:, None, :] + stencil[None, :, :]).reshape(-1, 2)
+    free = points_free(probe).reshape(points.shape[0], stencil.shape[0])
+    share: NDArray[np.float64] = np.maximum(free.mean(axis=1), 1.0 / stencil.shape[0])
+    return share
+
+
+def _disc_stencil(radius_m: float) -> NDArray[np.float64]:
+    """(25, 2) offsets: the centre and three rings of eight."""
+    offsets = [np.zeros((1, 2))]
+    for ring in (1, 2, 3):
+        angle = np.arange(8) * (np.pi / 4) + ring * (np.pi / 8)
+        offsets.append((ring / 3) * radius_m * np.column_stack([np.cos(angle), np.sin(angle)]))
+    return np.concatenate(offsets)

@@ -62,6 +62,7 @@ class PlannerOptions(Options):
     )
     completion_blocked: Literal["skip", "cut"] = _like(RRTStarOptions, "completion_blocked")
     final_horizon_m: float | None = _like(RRTStarOptions, "final_horizon_m")
+    footprint_m: float | None = _like(RRTStarOptions, "footprint_m")
     objective: Literal["entropy", "variance", "gradient"] = _like(RRTStarOptions, "objective")
     gradient_weight: float = _like(RRTStarOptions, "gradient_weight")
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
@@ -95,6 +96,7 @@ class PlannerOptions(Options):
             completion=self.completion,
             completion_blocked=self.completion_blocked,
             final_horizon_m=self.final_horizon_m,
+            footprint_m=self.footprint_m,
             objective=self.objective,
             gradient_weight=self.gradient_weight,
             seed=self.seed,

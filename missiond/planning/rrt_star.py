@@ -26,6 +26,9 @@ Choices beyond the paper, each an option:
 - `objective` (default `"entropy"`, the paper) is what is averaged along the route: the entropy, the
   posterior variance (`"variance"`) or the variance weighted by the mean's slope (`"gradient"`); see
   `missiond.planning.objective`. H is still what `info.mean_entropy_nats` reports.
+- `footprint_m` (unset by default): the variance is scaled by the free share of a disc of that
+  radius around each point before the objective, so the edges of the field and of obstacles, where a
+  stationary GP's variance is highest, stop drawing the boat along them.
 - `final_horizon_m` (unset by default): once the budget left is at most this, a plan may span all of
   it (r grows to the budget, `n_max` in proportion, up to `final_nodes_factor` times; S at least
   `min_path_fraction` of it away), so the end of the survey is chosen over routes that reach the
@@ -61,7 +64,7 @@ from missiond.options import InvalidOptionError, Options, option
 from missiond.planning.acquisition import AcquisitionOptions, maximise_entropy
 from missiond.planning.entropy import length_weighted_mean
 from missiond.planning.errors import PlanningError
-from missiond.planning.objective import OBJECTIVES, ObjectiveName, objective_at
+from missiond.planning.objective import OBJECTIVES, ObjectiveName, footprint_share, objective_at
 from missiond.planning.protocol import Belief, PointLike
 from missiond.planning.request import PlanRequest
 from missiond.planning.route import Route
@@ -111,6 +114,13 @@ class RRTStarOptions(Options):
     )
     max_iterations_factor: int = option(10, 1, None, doc="at most this many times n_max growth steps")
     warm_start: bool = option(False, doc="reuse the subtree below S when the next start is S")
+    footprint_m: float | None = option(
+        None,
+        0.0,
+        None,
+        open_low=True,
+        doc="scale the variance by the free share of a disc this wide around each point (unset: off)",
+    )
     final_horizon_m: float | None = option(
         None, 0.0, None, open_low=True, doc="with at most this budget left, one plan spans all of it"
     )
@@ -231,7 +241,10 @@ class InformativeRRTStar:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(entropy, objective value) at `xs`: the score's value and the entropy the route reports."""
         opts = self.options
-        return objective_at(belief, xs, opts.objective, opts.gradient_weight, 0.5 * opts.step_m)
+        share = None
+        if opts.footprint_m is not None:
+            share = footprint_share(self.workspace.points_free, xs, opts.footprint_m)
+        return objective_at(belief, xs, opts.objective, opts.gradient_weight, 0.5 * opts.step_m, share)
 
     # --- growth --------------------------------------------------------------------------------------
 

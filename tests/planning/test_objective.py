@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from missiond.options import InvalidOptionError
 from missiond.planning import InformativeRRTStar, PlanningError, RRTStarOptions, Workspace
 from missiond.planning.entropy import entropy_at
-from missiond.planning.objective import ObjectiveName, objective_at
+from missiond.planning.objective import ObjectiveName, footprint_share, objective_at
 from missiond.planning.planner_options import PlannerOptions
 from tests.planning.beliefs import BumpBelief, ConstantBelief, SumBelief
 
@@ -138,3 +138,28 @@ def test_final_horizon_lets_the_last_plans_reach_past_r(synthetic_ws: Workspace)
     assert 30.0 < final.length_m <= 80.0 + 1e-9
     assert np.linalg.norm(final.end - belief.centre) < np.linalg.norm(plain.end - belief.centre) - 10.0
     assert final.info.nodes > RRTStarOptions().n_max  # n_max grew with the horizon
+
+
+def test_footprint_share_is_about_half_on_an_edge_and_a_quarter_in_a_corner(synthetic_ws: Workspace) -> None:
+    """The free share of a 10 m disc: whole in open water, about half on the field's edge, about a
+    quarter in its corner."""
+    xs = np.array([[50.0, 85.0], [50.0, 99.0], [99.0, 1.0]])  # the free region is 1 m inside the field
+    share = footprint_share(synthetic_ws.points_free, xs, 10.0)
+    assert share[0] == 1.0
+    assert 0.4 <= share[1] <= 0.65
+    assert 0.2 <= share[2] <= 0.4
+
+
+def test_footprint_keeps_the_route_off_the_fields_edge(synthetic_ws: Workspace) -> None:
+    """A stationary GP's variance peaks on the edge; with the footprint an interior gap of lower
+    variance wins instead."""
+    start = np.array([50.0, 75.0])
+    edge = BumpBelief((50.0, 100.0), width_m=5.0, height=1.0, floor=1e-3)
+    inner = BumpBelief((50.0, 52.0), width_m=5.0, height=0.2, floor=0.0)
+    belief = SumBelief(edge, inner)
+    ends = {}
+    for footprint_m in (None, 10.0):
+        options = RRTStarOptions(epsilon=0.0, completion="none", footprint_m=footprint_m, seed=0)
+        ends[footprint_m] = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 400.0).end
+    assert ends[None][1] > 85.0
+    assert ends[10.0][1] < 65.0

@@ -24,7 +24,10 @@ def _coordination(name: str) -> Any:
     """Field `name` of `CoordinationOptions` again, with its default, range and doc."""
     source = next(f for f in dataclasses.fields(CoordinationOptions) if f.name == name)
     meta = source.metadata
-    return option(source.default, meta["min"], meta["max"], open_low=meta["min_exclusive"], doc=meta["doc"])
+    default = (
+        source.default_factory() if source.default_factory is not dataclasses.MISSING else source.default
+    )
+    return option(default, meta["min"], meta["max"], open_low=meta["min_exclusive"], doc=meta["doc"])
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,7 @@ class FleetOptions(Options):
     count_goal: bool = _coordination("count_goal")
     prior_lengthscale_m: float = _coordination("prior_lengthscale_m")
     outside_region_variance: float = _coordination("outside_region_variance")
+    region_anchor_m: list[float] = _coordination("region_anchor_m")  # noqa: RUF009 (a default_factory field)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -100,4 +104,5 @@ class FleetOptions(Options):
             count_goal=self.count_goal,
             prior_lengthscale_m=self.prior_lengthscale_m,
             outside_region_variance=self.outside_region_variance,
+            region_anchor_m=list(self.region_anchor_m),
         )

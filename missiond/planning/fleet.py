@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Point
 from shapely.geometry.base import BaseGeometry
 
-from missiond.options import Options, option
+from missiond.options import InvalidOptionError, Options, option
 from missiond.planning.entropy import _as_float_array, learned_noise_var, resample_polyline
 from missiond.planning.errors import PlanningError
 from missiond.planning.protocol import Belief, PointLike
@@ -97,6 +97,17 @@ class CoordinationOptions(Options):
         doc="share of the map's variance a boat counts outside its own region of the fleet's equal-area "
         "partition (1: no partition)",
     )
+    region_anchor_m: list[float] = option(
+        [],
+        doc="[x, y]: the regions are equal-area sectors around this point (boats launched together "
+        "there each start at the edge of their own region); []: compact equal-area cells",
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        anchor = self.region_anchor_m
+        if len(anchor) not in (0, 2) or not all(math.isfinite(float(v)) for v in anchor):
+            raise InvalidOptionError("region_anchor_m", f"{anchor!r}: [] or a finite [x, y] in metres")
 
 
 @dataclass(frozen=True)
@@ -319,6 +330,67 @@ def _balanced(partition: RegionPartition, pts: FloatArray, target: float, step_m
     return partition
 
 
+@dataclass(frozen=True)
+class SectorPartition:
+    """The free water split into `k` sectors of about equal area around `anchor_m`.
+
+    For boats launched together from one place (a corner of the area, a slipway): every sector touches
+    the launch point, so no boat first crosses another's region to reach its own, as it does with
+    compact cells (measured on the Swan window, launched from its south-west corner: the boat of the
+    far cell drove about 300 m of its 1000 m to get there, docs/benchmarks/fleet.md). A point's
+    sector is found by its bearing from the anchor, counted from `start_rad` (the far side of the
+    largest empty bearing gap, so a corner's sectors are not cut in two) against `edges_rad`.
+    """
+
+    anchor_m: FloatArray
+    start_rad: float
+    edges_rad: FloatArray
+    """The k - 1 inner edges, radians after `start_rad`, increasing."""
+    centres_m: FloatArray
+    """Each sector's centroid of free cells (`assign` uses them)."""
+
+    @property
+    def k(self) -> int:
+        """The number of regions."""
+        return int(self.edges_rad.shape[0]) + 1
+
+    def _bearing(self, xs: FloatArray) -> FloatArray:
+        pts = np.asarray(xs, dtype=np.float64).reshape(-1, 2) - self.anchor_m
+        bearing: FloatArray = np.mod(np.arctan2(pts[:, 1], pts[:, 0]) - self.start_rad, 2.0 * math.pi)
+        return bearing
+
+    def region_of(self, xs: FloatArray) -> NDArray[np.intp]:
+        """The sector index of each point (n, 2)."""
+        labels: NDArray[np.intp] = np.searchsorted(self.edges_rad, self._bearing(xs), side="right")
+        return labels
+
+    def in_order(self) -> list[int]:
+        """The sectors by decreasing bearing: from a south-west corner, the north-west one first."""
+        return list(range(self.k))[::-1]
+
+    def assign(self, positions: Sequence[tuple[float, float]]) -> list[int]:
+        """A sector for each boat, all distinct, the least total distance to the sectors' centroids."""
+        return RegionPartition(self.centres_m, np.zeros(self.k)).assign(positions)
+
+
+def sector_partition(workspace: Workspace, k: int, anchor_m: Sequence[float]) -> SectorPartition:
+    """`k` sectors of the free water around `anchor_m`, each holding about 1/k of the free cells."""
+    pts = free_cells(workspace)
+    if pts.shape[0] < k:
+        raise PlanningError(f"too little free water to split between {k} boats")
+    anchor = np.asarray(anchor_m, dtype=np.float64).reshape(2)
+    raw = np.sort(np.mod(np.arctan2(pts[:, 1] - anchor[1], pts[:, 0] - anchor[0]), 2.0 * math.pi))
+    gaps = np.diff(np.append(raw, raw[0] + 2.0 * math.pi))
+    start = float(raw[(int(np.argmax(gaps)) + 1) % raw.shape[0]])
+    partition = SectorPartition(anchor, start, np.zeros(0), np.zeros((1, 2)))
+    bearing = np.sort(partition._bearing(pts))
+    edges = np.quantile(bearing, np.arange(1, k) / k)
+    partition = dataclasses.replace(partition, edges_rad=np.asarray(edges, dtype=np.float64))
+    labels = partition.region_of(pts)
+    centres = np.array([pts[labels == i].mean(axis=0) if np.any(labels == i) else anchor for i in range(k)])
+    return dataclasses.replace(partition, centres_m=centres)
+
+
 class OwnRegion:
     """A belief that counts only `outside_share` of the map's variance outside the boat's own region.
 
@@ -327,7 +399,9 @@ class OwnRegion:
     better known than `outside_share` of the rest, the others' regions are worth a visit again.
     """
 
-    def __init__(self, belief: Belief, partition: RegionPartition, region: int, outside_share: float) -> None:
+    def __init__(
+        self, belief: Belief, partition: RegionPartition | SectorPartition, region: int, outside_share: float
+    ) -> None:
         self.belief = belief
         self.partition = partition
         self.region = region
@@ -379,12 +453,12 @@ class FleetPlanner:
         self.peers: tuple[PeerRoute, ...] = ()
         self.starts_in_zone = 0
         """Plans whose start lay within `separation_m` of a peer (a disc was cut out to leave)."""
-        self.partition: RegionPartition | None = None
+        self.partition: RegionPartition | SectorPartition | None = None
         """The fleet's equal-area regions (with `outside_region_variance` < 1 and peers to plan among)."""
         self.region: int | None = None
         """This boat's region of `partition`."""
         self._fleet: frozenset[str] = frozenset()
-        self._partitions: dict[int, RegionPartition] = {}
+        self._partitions: dict[int, RegionPartition | SectorPartition] = {}
 
     def reset(self) -> None:
         """Reset the inner planner (the peers are kept: they are the world, not the planner's state)."""
@@ -422,7 +496,7 @@ class FleetPlanner:
         finally:
             self.inner.workspace = self.workspace
 
-    def _update_region(self, root: FloatArray) -> tuple[RegionPartition, int]:
+    def _update_region(self, root: FloatArray) -> tuple[RegionPartition | SectorPartition, int]:
         """This boat's region, chosen again whenever the fleet's boats change (one joined or was dropped).
 
         The partition depends on the workspace and the number of boats only, so every boat computes the
@@ -435,7 +509,12 @@ class FleetPlanner:
             return self.partition, self.region
         k = len(self.peers) + 1
         if k not in self._partitions:
-            self._partitions[k] = equal_area_partition(self.workspace, k)
+            anchor = self.options.region_anchor_m
+            self._partitions[k] = (
+                sector_partition(self.workspace, k, anchor)
+                if anchor
+                else equal_area_partition(self.workspace, k)
+            )
         self.partition, self._fleet = self._partitions[k], fleet
         if self.vehicle_id:
             ids = sorted({self.vehicle_id, *fleet})

@@ -16,9 +16,11 @@ from missiond.planning.fleet import (
     PeerBook,
     PeerRoute,
     RoutesToCome,
+    SectorPartition,
     equal_area_partition,
     free_cells,
     min_separation_m,
+    sector_partition,
 )
 from tests.planning.beliefs import BumpBelief, ConstantBelief
 
@@ -200,3 +202,33 @@ def test_boats_with_ids_agree_on_their_regions_wherever_they_are() -> None:
         regions.append(fleet.region)
         assert fleet.region == fleet.partition.in_order()[sorted(where).index(me)]
     assert sorted(regions) == [0, 1, 2]
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_sectors_from_a_corner_split_the_water_equally_and_all_touch_it(k: int) -> None:
+    """Sectors around the south-west corner: k shares of the free water, each reaching the corner."""
+    ws = Workspace(bounds_m=(0, 0, 100, 60), obstacles=_OBSTACLES, clearance_m=1.5)
+    partition = sector_partition(ws, k, (2.0, 2.0))
+    cells = free_cells(ws)
+    counts = np.bincount(partition.region_of(cells), minlength=k)
+    assert counts.sum() == cells.shape[0]
+    np.testing.assert_allclose(counts / cells.shape[0], 1.0 / k, rtol=0.03)
+    near_corner = partition.region_of(
+        np.array(
+            [[2.0 + 3.0 * np.cos(a), 2.0 + 3.0 * np.sin(a)] for a in np.linspace(0.01, np.pi / 2 - 0.01, 200)]
+        )
+    )
+    assert set(near_corner.tolist()) == set(range(k))  # no boat crosses another's sector to reach its own
+    assert partition.in_order()[0] == partition.region_of(np.array([[2.0, 55.0]]))[0]  # the north one first
+
+
+def test_an_anchor_gives_the_boats_sectors_and_a_bad_one_is_refused() -> None:
+    """With `region_anchor_m` the planner splits the water in sectors; an anchor of 3 numbers is refused."""
+    options = CoordinationOptions(separation_m=5.0, outside_region_variance=0.1, region_anchor_m=[5.0, 5.0])
+    fleet = FleetPlanner(_planner(0), options, vehicle_id="usv1")
+    fleet.plan_among([PeerRoute("usv2", (15.0, 5.0))], (5.0, 5.0), _KnownBelief(), 100.0)
+    assert fleet.partition is not None
+    assert fleet.partition.k == 2
+    assert isinstance(fleet.partition, SectorPartition)  # not the cells' power diagram
+    with pytest.raises(ValueError, match="region_anchor_m"):
+        CoordinationOptions(region_anchor_m=[1.0, 2.0, 3.0])

@@ -12,7 +12,9 @@ its own (one update per batch, none failed) and no missed deadline. Exit 1 when 
 
 The `bigmap` case (`--only bigmap`) is the default mission (2400 s at scaled:20) asked for the largest
 grids the `map` key takes while it runs: `map?res=1000;format=json`, then `format=npz`, in turn, each
-awaited (the map renderer's process answers them on its own zenoh session, bounded by `zenoh.map_*`).
+awaited (the map renderer's process answers them on its own zenoh session at the idle CPU priority,
+bounded by `zenoh.map_*`, each predicted on at most 200 x 200 nodes and interpolated). The table says
+where each grid was predicted; the end prints the load average and the status's `map_renderer`.
 Goals: every query answered by one reply (a grid, or a reply_err naming its `zenoh.map_*` bound; at
 most two without one, at the renderer's handovers), loop lag p99 < 50 ms and no missed replan deadline.
 
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import io
 import json
 import os
 import signal
@@ -79,11 +82,14 @@ class Run:
     live: dict[str, list[int]] = field(default_factory=dict)
     """Live-view messages and bytes received, by topic."""
     big_maps: list[tuple[str, bool, float, int, str]] = field(default_factory=list)
-    """(format, ok, seconds, bytes, reply_err text) of each res-1000 `map` query (the bigmap case)."""
+    """(format, ok, seconds, bytes, reply_err text, or for a grid where it was predicted) of each
+    res-1000 `map` query (the bigmap case)."""
     cpu_hogs: int = 0
     """CPU-bound processes run beside the daemon (a loaded machine)."""
     load_avg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """The 1, 5 and 15 minute load averages at the mission's end."""
+    load_at_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The same when the daemon was started."""
 
 
 async def _wait_status(
@@ -201,7 +207,7 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
             await asyncio.sleep(0.5)
             continue
         reply = replies[0]
-        text = "" if reply.ok else reply.payload.decode(errors="replace")
+        text = _predicted_on(reply.payload, fmt) if reply.ok else reply.payload.decode(errors="replace")
         if len(replies) > 1:  # the daemon and the renderer both answered: the handover is broken
             text = f"{len(replies)} replies: " + "; ".join(
                 r.payload[:40].decode(errors="replace") for r in replies
@@ -212,6 +218,25 @@ async def _query_big_maps(bus: ZenohBus, run: Run, stop: asyncio.Event) -> None:
         if "the daemon is stopping" in text:
             break
         await asyncio.sleep(0.5)
+
+
+def _predicted_on(payload: bytes, fmt: str) -> str:
+    """Where a grid was predicted, from its `prediction` metadata (the JSON's last key: no full parse)."""
+    try:
+        if fmt == "npz":
+            with np.load(io.BytesIO(payload), allow_pickle=False) as grid:
+                meta = json.loads(str(grid["prediction"]))
+        else:
+            start = payload.rindex(b'"prediction": ') + len(b'"prediction": ')
+            meta = json.loads(payload[start:-1])
+    except (ValueError, KeyError) as exc:
+        return f"no prediction metadata ({type(exc).__name__})"
+    if meta.get("method") != "cubic":
+        return f"predicted: {meta.get('method')}"
+    nx, ny = meta["nodes"]
+    return (
+        f"predicted on {nx} x {ny} nodes, {meta['spacing_m'][0]:.2f} m apart (scale {meta['scale_m']:.2f} m)"
+    )
 
 
 def _report_big_maps(run: Run) -> list[tuple[bool, str]]:
@@ -227,10 +252,19 @@ def _report_big_maps(run: Run) -> list[tuple[bool, str]]:
         f" {lag_max:.1f} ms, missed replan deadlines {s['missed_replan_deadlines']},"
         f" GP updates {s['gp_updates']}, wall {run.wall_s:.0f} s"
     )
+    start, end = run.load_at_start, run.load_avg
+    print(
+        f"load average (1/5/15 min) at the start {start[0]:.1f}/{start[1]:.1f}/{start[2]:.1f}, at the end"
+        f" {end[0]:.1f}/{end[1]:.1f}/{end[2]:.1f}"
+    )
+    print(f"map_renderer: {json.dumps(s.get('map_renderer'))}")
     # A query in the instant of a handover may get no reply (at most one a renderer start or end), or
     # zenoh's own timeout besides the daemon's answer when the renderer's session ended under it.
     answered = [entry for entry in run.big_maps if entry[4] not in ("no reply", "zenoh timeout")]
-    bounded = all(ok or "zenoh.map_" in text for _, ok, _, _, text in answered)
+    # Each refusal names its zenoh.map_* bound; the last one says the daemon is stopping.
+    bounded = all(
+        ok or "zenoh.map_" in text or "the daemon is stopping" in text for _, ok, _, _, text in answered
+    )
     unanswered = len(run.big_maps) - len(answered)
     formats = {fmt for fmt, *_ in run.big_maps}
     return [
@@ -266,6 +300,7 @@ async def _mission(run: Run, *, probe: bool) -> None:
         for _ in range(run.cpu_hogs)
     ]
     began = time.monotonic()
+    run.load_at_start = os.getloadavg()
     process = await asyncio.create_subprocess_exec(*args, cwd=ROOT, stdout=asyncio.subprocess.DEVNULL)
     statuses: list[dict[str, Any]] = []
     try:

@@ -1,9 +1,10 @@
 """Heavy `map` grids answered by a child process on its own zenoh session, off the daemon's GIL.
 
-A res-1000 grid is a million predictions and, as JSON, some 70 MB of text. Rendered in a child but sent
-from the daemon, the reply still stalled the daemon's loop for over a second: zenoh-python holds the GIL
-while it copies a reply. So the renderer (`missiond-map`, spawn, nice 10, one torch thread) declares the
-`map` queryable on a session of its own, next to the daemon's:
+A res-1000 grid is a million cells and, as JSON, some 70 MB of text (predicted at the posterior's scale
+and interpolated: `mapquery.prediction_grid`). Rendered in a child but sent from the daemon, the reply
+still stalled the daemon's loop for over a second: zenoh-python holds the GIL while it copies a reply.
+So the renderer (`missiond-map`, spawn, one torch thread, at the idle priority: `lower_priority`)
+declares the `map` queryable on a session of its own, next to the daemon's:
 
 - both see every `map` query and decide by the same rule (`mapquery.renders_in_child`) who answers it:
   the renderer a heavy grid within `map_max_bytes` at least, the daemon everything else; the other one
@@ -26,6 +27,7 @@ import concurrent.futures
 import contextlib
 import dataclasses
 import logging
+import math
 import os
 import queue
 import threading
@@ -34,7 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
-from typing import Any
+from typing import Any, Literal
 
 from missiond.bus.options import ZenohOptions
 from missiond.launcher import setup_for, spawn_process, trim_heap
@@ -57,8 +59,11 @@ from missiond.planning.workspace import Workspace
 
 logger = logging.getLogger(__name__)
 
-RENDER_NICENESS = 10
-"""Below the daemon: a map a client waits for matters less than the next plan."""
+Priority = Literal["idle", "low"]
+
+RENDER_NICENESS = {"idle": 19, "low": 10}
+"""Nice of each `RendererSpec.priority` (for `idle` where SCHED_IDLE is missing: the lowest, below the
+GP worker's 10; `low` is the worker's)."""
 STOP_TIMEOUT_S = 10.0
 """A child told to stop exits at once, but on a loaded machine it may take seconds to be scheduled."""
 STOP_GRACE_S = 15.0
@@ -78,6 +83,27 @@ MAX_QUERY_PAYLOAD = 4096
 """As the daemon's bus (`zenoh_bus.MAX_QUERY_PAYLOAD`): a longer payload is the daemon's to refuse."""
 
 
+def lower_priority(pid: int = 0, priority: Priority = "idle") -> str:
+    """Run `pid` (0: this process) at `priority`; returns what was set.
+
+    `idle`: only on CPU time nothing else wants, Linux's SCHED_IDLE (a weight of 3 against a nice-0
+    task's 1,024, the planner's), else nice 19 (15, below the GP worker's nice 10 at 110). At nice 10 the
+    renderer still took its share of a core beside the planner on 2 cores, and its start-up (importing
+    torch: seconds of a core) ran at nice 0. `low`: nice 10, as the GP worker. Threads inherit it from
+    the thread that starts them, so it is set before the child starts any.
+    """
+    idle = getattr(os, "SCHED_IDLE", None)
+    if priority == "idle" and idle is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(pid, idle, os.sched_param(0))
+            return "SCHED_IDLE"
+    niceness = RENDER_NICENESS[priority]
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, pid, max(niceness, os.getpriority(os.PRIO_PROCESS, pid)))
+        return f"nice {niceness}"
+    return "unchanged"
+
+
 class MapRenderError(MapQueryError):
     """The renderer failed this query (the posterior did not come or did not restore)."""
 
@@ -94,6 +120,9 @@ class RendererSpec:
     """The `map` key it answers heavy grids on."""
     log_level: str = "WARNING"
     log_format: str = "text"
+    priority: Priority = "idle"
+    """`lower_priority`'s: `idle` in the daemon; `low` where other jobs keep every core busy (tests on a
+    shared machine), which would leave an idle-priority child unstarted."""
 
 
 def renderer_endpoints(options: ZenohOptions) -> ZenohOptions:
@@ -312,11 +341,10 @@ class HeavyRenders:
 
 def _serve(conn: Connection, spec: RendererSpec) -> None:
     """The child: declare the heavy `map` queryable on a session of its own and answer until told to end."""
+    lower_priority(0, spec.priority)  # the daemon set it at the start already; again, in case of a race
     import torch
 
     torch.set_num_threads(1)  # it shares the cores with the daemon, the worker, the planner, the SITL
-    with contextlib.suppress(OSError):
-        os.nice(RENDER_NICENESS)
     import zenoh
 
     from missiond.bus.zenoh_bus import zenoh_config
@@ -434,10 +462,10 @@ class _Answering:
         def reply(body: bytes | None, error: MapQueryError | None) -> None:
             if body is not None:
                 query.reply(self._spec.key, body)
-                self._pipe.send("answered", True)
+                self._pipe.send("answered", True, len(body))
             else:
                 query.reply_err(str(error).encode())
-                self._pipe.send("answered", False)
+                self._pipe.send("answered", False, 0)
             query.drop()
 
         try:
@@ -479,11 +507,38 @@ class MapRenderer:
         """Heavy queries the child refused (busy, a bound, no map yet)."""
         self.stopped = 0
         """Renders stopped past the timeout (the child ended and another started)."""
+        self.rendered = 0
+        """Renders the child finished (one may answer up to three queries; stopped ones not counted)."""
+        self.render_seconds = 0.0
+        """Wall seconds of those renders, in total (`last_render_seconds`: the newest's)."""
+        self.last_render_seconds = math.nan
+        self.bytes_sent = 0
+        """Bytes of the grids the child answered with."""
+        self.starts = 0
+        self.priority = ""
+        """What `lower_priority` set on the child."""
 
     @property
     def serving(self) -> bool:
         """The child's session answers heavy grids now."""
         return self._serving
+
+    def figures(self) -> dict[str, Any]:
+        """The renderer's counters, for `status` (`map_renderer`)."""
+        last = self.last_render_seconds
+        return {
+            "pid": self.pid,
+            "serving": self._serving,
+            "starts": self.starts,
+            "priority": self.priority,
+            "grids": self.renders,
+            "refused": self.refused,
+            "stopped": self.stopped,
+            "renders": self.rendered,
+            "render_seconds": round(self.render_seconds, 3),
+            "last_render_seconds": None if math.isnan(last) else round(last, 3),
+            "bytes": self.bytes_sent,
+        }
 
     @property
     def closed(self) -> bool:
@@ -525,9 +580,12 @@ class MapRenderer:
             _serve, (theirs, self.spec), setup_for("missiond-map", self.spec.log_level, self.spec.log_format)
         )
         process.start()
+        # At once: the child's imports (torch) take seconds of a core, which must not be the planner's.
+        self.priority = lower_priority(process.pid, self.spec.priority) if process.pid else "unchanged"
         theirs.close()
         self._process = process
-        logger.info("map renderer started (pid %s)", process.pid)
+        self.starts += 1
+        logger.info("map renderer started (pid %s, %s)", process.pid, self.priority)
         try:
             return self._serve_pipe(ours, process)
         finally:
@@ -565,10 +623,15 @@ class MapRenderer:
                 elif kind == "retired":
                     self._serving = False  # the child takes no more queries: the daemon answers again
                 elif kind == "rendered":
+                    if rendering_since is not None:
+                        self.last_render_seconds = time.monotonic() - rendering_since
+                        self.render_seconds += self.last_render_seconds
+                        self.rendered += 1
                     rendering_since = None
                 elif kind == "answered":
                     if rest[0]:
                         self.renders += 1
+                        self.bytes_sent += int(rest[1])
                     else:
                         self.refused += 1
                 elif kind == "stopped":

@@ -17,6 +17,14 @@ by the map renderer's process on its own zenoh session (`map_render`): the daemo
 bytes never pass through the daemon's process or hold its GIL. There, one renders at a time (a query for
 another heavy grid meanwhile is refused as busy, up to two for the same grid wait for it), and a render
 past `map_timeout_s` is stopped. Each refusal is a `MapLimitError` naming the option.
+
+A grid of more than `EXACT_CELLS` cells is predicted on nodes at the posterior's own scale and
+interpolated to its cells by a bicubic spline (`prediction_grid`): the posterior varies over metres, not
+over res-1000's 0.1 m cells, and a million predictions cost 20 s of a core. The scale is the shorter of
+the shortest lengthscale and the inducing points' spacing (a sparse posterior's variance rises between
+them: with a 200 m lengthscale, the default mission's sd varies over 5 m); the nodes are at most
+1 / `NODES_PER_SCALE` of it apart, `PREDICTION_NODES` a side at most. Every reply says where it was
+predicted (`prediction`: `exact`, or `cubic` with its nodes, their spacing and the scale).
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ import json
 import math
 import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +47,7 @@ from missiond.planning.entropy import entropy_from_variance
 from missiond.planning.workspace import Workspace
 
 if TYPE_CHECKING:
+    from missiond.gp.hyperparameters import Hyperparameters
     from missiond.mission.map_render import MapRenderer
 
 Layer = Literal["mean", "var", "entropy"]
@@ -46,6 +55,12 @@ LAYERS: tuple[Layer, ...] = ("mean", "var", "entropy")
 MAX_SELECTOR = 512
 RENDER_WAIT_S = 5.0
 RES_RANGE = (2, 1000)
+EXACT_CELLS = 40_000
+"""A grid of at most this many cells (res 200) is predicted at every cell: 1 s of a core at m = 280."""
+NODES_PER_SCALE = 8
+"""Prediction nodes per posterior scale (`posterior_scale_m`), unless capped by `PREDICTION_NODES`."""
+PREDICTION_NODES = (32, 200)
+"""Nodes a side of a larger grid, at least and at most: 40,000 predictions at most, as res 200."""
 
 
 class MapQueryError(MissiondError):
@@ -200,6 +215,115 @@ def map_grid(workspace: Workspace, request: MapRequest) -> MapGrid:
     return MapGrid(x_m, y_m, points, free)
 
 
+@dataclass(frozen=True)
+class PredictionGrid:
+    """Where a grid's layers are predicted: every cell (`x_m` None), or nodes its cells interpolate.
+
+    The nodes span the first to the last cell centre on each axis, so the spline never extrapolates.
+    """
+
+    x_m: NDArray[np.float64] | None = None
+    y_m: NDArray[np.float64] | None = None
+    scale_m: float | None = None
+    """The posterior's scale the spacing follows (`posterior_scale_m`)."""
+
+    @property
+    def exact(self) -> bool:
+        """Predicted at every cell."""
+        return self.x_m is None or self.y_m is None
+
+    def describe(self) -> dict[str, object]:
+        """The reply's `prediction` metadata: how and where the layers were predicted."""
+        if self.x_m is None or self.y_m is None:
+            return {"method": "exact"}
+        return {
+            "method": "cubic",
+            "nodes": [len(self.x_m), len(self.y_m)],
+            "spacing_m": [_spacing(self.x_m), _spacing(self.y_m)],
+            "scale_m": self.scale_m,
+            "x_m": self.x_m.tolist(),
+            "y_m": self.y_m.tolist(),
+        }
+
+
+def _spacing(nodes: NDArray[np.float64]) -> float:
+    return float(nodes[1] - nodes[0]) if len(nodes) > 1 else 0.0
+
+
+def shortest_lengthscale_m(hyper: Hyperparameters | None) -> float | None:
+    """The shortest scale the posterior varies over, metres (None: no posterior yet, or not known).
+
+    The least of both axes' and the detail kernel's lengthscales; an attentive kernel's smallest base
+    lengthscale (stretched, with `attentive_ard`, by its learned per-axis lengthscale).
+    """
+    if hyper is None:
+        return None
+    if hyper.attentive is not None:
+        base = min(hyper.attentive.base_lengthscales_m)
+        stretch = hyper.attentive.stretch_m
+        return base if stretch is None else base * min(hyper.lengthscale_m) / stretch
+    return float(min(*hyper.lengthscale_m, *(hyper.detail_lengthscale_m or ())))
+
+
+def inducing_spacing_m(model: object) -> float | None:
+    """The median distance from each inducing point to its nearest (None: a model without them)."""
+    points = getattr(model, "inducing_points", None)
+    if points is None or len(points) < 2:
+        return None
+    from scipy.spatial import cKDTree
+
+    distances, _ = cKDTree(np.asarray(points, dtype=np.float64)).query(points, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def posterior_scale_m(model: Regressor) -> float | None:
+    """The shortest distance the posterior varies over: a lengthscale, or the inducing points' spacing."""
+    scales = [v for v in (shortest_lengthscale_m(model.hyperparameters), inducing_spacing_m(model)) if v]
+    return min(scales) if scales else None
+
+
+def prediction_grid(cells: MapGrid, scale_m: float | None) -> PredictionGrid:
+    """Every cell for a grid of at most `EXACT_CELLS`, else nodes at the posterior's scale.
+
+    Each axis gets `extent * NODES_PER_SCALE / scale` nodes (within `PREDICTION_NODES`); an axis that
+    would need as many nodes as it has cells is predicted at every cell of the grid.
+    """
+    nx, ny = len(cells.x_m), len(cells.y_m)
+    if nx * ny <= EXACT_CELLS or scale_m is None or not math.isfinite(scale_m) or scale_m <= 0:
+        return PredictionGrid()
+    least, most = PREDICTION_NODES
+    counts = []
+    for axis in (cells.x_m, cells.y_m):
+        wanted = math.ceil((axis[-1] - axis[0]) * NODES_PER_SCALE / scale_m) + 1
+        counts.append(min(max(wanted, least), most))
+    if counts[0] >= nx or counts[1] >= ny:
+        return PredictionGrid()
+    return PredictionGrid(
+        np.linspace(cells.x_m[0], cells.x_m[-1], counts[0]),
+        np.linspace(cells.y_m[0], cells.y_m[-1], counts[1]),
+        float(scale_m),
+    )
+
+
+def prediction_for(model: Regressor, cells: MapGrid) -> PredictionGrid:
+    """Where `render` predicts `cells` (the posterior's scale is only looked at for a large grid)."""
+    if len(cells.x_m) * len(cells.y_m) <= EXACT_CELLS:
+        return PredictionGrid()
+    return prediction_grid(cells, posterior_scale_m(model))
+
+
+def spline_matrix(nodes: NDArray[np.float64], at: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(len(at), len(nodes)) weights: the cubic spline through values at `nodes`, evaluated at `at`.
+
+    The spline is linear in its values, so interpolating the identity gives its weights once per axis,
+    and a grid of values v (ny, nx) is `Wy @ v @ Wx.T`: two matrix products, no Python loop.
+    """
+    from scipy.interpolate import make_interp_spline
+
+    spline = make_interp_spline(nodes, np.eye(len(nodes)), k=min(3, len(nodes) - 1))
+    return np.asarray(spline(at), dtype=np.float64)
+
+
 def least_bytes(request: MapRequest) -> int:
     """A lower bound of the reply's size, known before predicting.
 
@@ -273,6 +397,11 @@ class MapServer:
     def renderer(self) -> MapRenderer | None:
         """The child process that answers heavy grids (None: they are refused here)."""
         return self._renderer
+
+    def figures(self) -> dict[str, Any]:
+        """What `status` reports as `map_renderer`: the renderer's counters and the daemon's refusals."""
+        renderer = {} if self._renderer is None else self._renderer.figures()
+        return {**renderer, "refused_by_daemon": self.refused}
 
     def close(self) -> None:
         """Stop the renderer's process, if it was started."""
@@ -402,34 +531,61 @@ class MapServer:
 
 
 def render(model: Regressor, cells: MapGrid, request: MapRequest) -> bytes:
-    """Predict on `cells` and pack the requested layers."""
-    return encode(cells, predict_layers(model, cells, request), request.format)
+    """Predict on `cells` (at the posterior's scale when the grid is large) and pack the requested layers."""
+    where = prediction_for(model, cells)
+    return encode(cells, predict_layers(model, cells, request, where), request.format, where.describe())
 
 
-def predict_layers(model: Regressor, cells: MapGrid, request: MapRequest) -> dict[str, NDArray[np.float64]]:
-    """The requested layers on `cells`, each (len(y_m), len(x_m))."""
-    mean, var = model.predict(cells.points)
+def predict_layers(
+    model: Regressor, cells: MapGrid, request: MapRequest, where: PredictionGrid | None = None
+) -> dict[str, NDArray[np.float64]]:
+    """The requested layers on `cells`, each (len(y_m), len(x_m)).
+
+    Predicted at each cell, or on the nodes of `where` and interpolated (the variance clamped at 0:
+    a spline may undershoot).
+    """
     shape = cells.free.shape
+    if where is None or where.x_m is None or where.y_m is None:
+        mean, var = model.predict(cells.points)
+        mean, var = np.asarray(mean).reshape(shape), np.asarray(var).reshape(shape)
+    else:
+        gx, gy = np.meshgrid(where.x_m, where.y_m)
+        node_mean, node_var = model.predict(np.column_stack([gx.ravel(), gy.ravel()]))
+        wx, wy = spline_matrix(where.x_m, cells.x_m), spline_matrix(where.y_m, cells.y_m)
+        nodes_shape = (len(where.y_m), len(where.x_m))
+        mean = wy @ np.asarray(node_mean).reshape(nodes_shape) @ wx.T
+        var = np.maximum(wy @ np.asarray(node_var).reshape(nodes_shape) @ wx.T, 0.0)
     layers: dict[str, NDArray[np.float64]] = {}
     if "mean" in request.layers:
-        layers["mean"] = np.asarray(mean).reshape(shape)
+        layers["mean"] = mean
     if "var" in request.layers:
-        layers["var"] = np.asarray(var).reshape(shape)
+        layers["var"] = var
     if "entropy" in request.layers:
-        layers["entropy"] = entropy_from_variance(np.maximum(np.asarray(var), 1e-12)).reshape(shape)
+        layers["entropy"] = entropy_from_variance(np.maximum(var, 1e-12)).reshape(shape)
     return layers
 
 
-def encode(cells: MapGrid, layers: dict[str, NDArray[np.float64]], fmt: Literal["npz", "json"]) -> bytes:
-    """The `.npz` archive or the JSON object of a grid's cells and layers."""
+def encode(
+    cells: MapGrid,
+    layers: dict[str, NDArray[np.float64]],
+    fmt: Literal["npz", "json"],
+    prediction: dict[str, object] | None = None,
+) -> bytes:
+    """The `.npz` archive or the JSON object of a grid's cells and layers.
+
+    With `prediction`, the reply's metadata under that name (in the npz a 0-d string array of its JSON).
+    """
     if fmt == "json":
-        return _json(cells, layers)
+        return _json(cells, layers, prediction)
+    extra = {} if prediction is None else {"prediction": np.array(json.dumps(prediction))}
     buffer = io.BytesIO()
-    np.savez(buffer, x_m=cells.x_m, y_m=cells.y_m, free=cells.free, **layers)  # type: ignore[arg-type]
+    np.savez(buffer, x_m=cells.x_m, y_m=cells.y_m, free=cells.free, **layers, **extra)  # type: ignore[arg-type]
     return buffer.getvalue()
 
 
-def _json(cells: MapGrid, layers: dict[str, NDArray[np.float64]]) -> bytes:
+def _json(
+    cells: MapGrid, layers: dict[str, NDArray[np.float64]], prediction: dict[str, object] | None = None
+) -> bytes:
     """JSON with NaN as null, built by numpy's `tolist` and json's C encoder (no Python loop a value).
 
     The encoder writes a non-finite float as `NaN`, `Infinity` or `-Infinity`; in a body of numbers,
@@ -442,6 +598,8 @@ def _json(cells: MapGrid, layers: dict[str, NDArray[np.float64]]) -> bytes:
         "free": cells.free.tolist(),
     }
     body.update({name: array.tolist() for name, array in layers.items()})
+    if prediction is not None:
+        body["prediction"] = prediction
     text = json.dumps(body)
     if "NaN" in text or "Infinity" in text:
         text = text.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")

@@ -162,6 +162,7 @@ class Reporter:
         """Refresh the status from the components and publish it."""
         if refresh:
             self.refresh()
+        self.status.map_renderer = self.map_server.figures()
         self.snapshot = json.dumps(self.status.to_dict()).encode()
         self.bus.put(self.keys.status, self.snapshot)
 

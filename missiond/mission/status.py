@@ -75,6 +75,11 @@ class MissionStatus:
     resumed: bool = False
     recording: dict[str, Any] = field(default_factory=dict)
     """`mission.mcap` and the live view: messages written by topic, dropped, skipped, bytes, viewer."""
+    map_renderer: dict[str, Any] = field(default_factory=dict)
+    """Heavy `map` grids: the renderer's `pid`, `serving`, `starts`, `priority`, queries answered with a
+    grid (`grids`, `bytes`) or refused (`refused`), `renders` done and their `render_seconds` (total and
+    last), `stopped` past `zenoh.map_timeout_s`; and `refused_by_daemon` (a bound, or the renderer
+    starting)."""
     rmse: float = math.nan
     """Against the simulated field (SITL only): the truth a real survey does not have."""
     fleet_peers: dict[str, dict[str, Any]] = field(default_factory=dict)

@@ -6,6 +6,7 @@ import asyncio
 import io
 import json
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -16,7 +17,10 @@ import pytest
 from numpy.typing import NDArray
 
 from missiond.bus import VehicleKeys, ZenohBus, ZenohOptions
+from missiond.config.schema import MissionConfig
+from missiond.field import SyntheticField
 from missiond.gp import ExactGP, Regressor
+from missiond.mission.builders import build_regressor
 from missiond.mission.map_render import HeavyRenders, MapRenderer, RendererSpec, renderer_endpoints
 from missiond.mission.mapquery import (
     MapLimitError,
@@ -26,7 +30,10 @@ from missiond.mission.mapquery import (
     encode,
     map_grid,
     parse_selector,
+    posterior_scale_m,
     predict_layers,
+    prediction_grid,
+    render,
     renders_in_child,
 )
 from missiond.mission.reporter import Reporter
@@ -170,6 +177,56 @@ def test_json_encoding_equals_the_old_encoding() -> None:
     assert not all(all(row) for row in decoded["free"])  # the obstacle's cells are not free
 
 
+def _learned_posterior() -> Regressor:
+    """The daemon's regressor (the default `[gp]`) from a lawnmower survey of the default field.
+
+    One survey line a batch; the hyperparameters are learned from the first two (quicker, the same kind).
+    """
+    field = SyntheticField()
+    regressor = build_regressor(MissionConfig().gp, capped_by_steps=True)
+    rng = np.random.default_rng(0)
+    for line_index, row_m in enumerate(np.arange(4.0, 100.0, 12.0)):
+        x_m = np.arange(2.0, 98.0, 1.5)
+        line = np.column_stack([x_m if line_index % 2 == 0 else x_m[::-1], np.full(len(x_m), row_m)])
+        values = field.sample(line) + rng.normal(0.0, 0.05, len(line))
+        regressor.update(line, values, learn=None if line_index < 2 else False)
+    return regressor
+
+
+def test_a_heavy_grid_is_predicted_at_the_posteriors_scale_within_a_fraction_of_its_sd() -> None:
+    """A res-300 grid of a learned posterior is predicted on nodes an eighth of its scale apart (at most
+    200 a side) and interpolated: against the prediction at every cell, mean and sd are within 5 % of
+    the posterior sd (measured: 1.0 % and 1.4 %); the reply names the nodes. A res-200 grid is
+    predicted at every cell."""
+    model = _learned_posterior()
+    request = MapRequest(res=300)
+    cells = map_grid(WORKSPACE, request)
+    scale_m = posterior_scale_m(model)
+    assert scale_m is not None
+    where = prediction_grid(cells, scale_m)
+    assert where.x_m is not None
+    assert where.y_m is not None
+    assert len(where.x_m) * len(where.y_m) <= 40_000 < 300 * 300
+    assert len(where.x_m) == 200 or where.x_m[1] - where.x_m[0] <= scale_m / 8
+    fast = predict_layers(model, cells, request, where)
+    exact = predict_layers(model, cells, request)
+    sd = np.sqrt(exact["var"])
+    mean_error = np.abs(fast["mean"] - exact["mean"]) / sd
+    sd_error = np.abs(np.sqrt(fast["var"]) - sd) / sd
+    assert mean_error.max() < 0.05, f"mean off by {mean_error.max():.3g} sd"
+    assert sd_error.max() < 0.05, f"sd off by {sd_error.max():.3g} of itself"
+    meta = json.loads(str(_arrays(render(model, cells, request))["prediction"]))
+    assert meta["method"] == "cubic"
+    assert meta["nodes"] == [len(where.x_m), len(where.y_m)]
+    assert meta["x_m"][0] == cells.x_m[0]
+    assert meta["x_m"][-1] == cells.x_m[-1]
+    small = MapRequest(res=200, layers=("mean",), format="json")
+    reply = json.loads(render(model, map_grid(WORKSPACE, small), small))
+    assert reply["prediction"] == {"method": "exact"}
+    mean, _ = model.predict(map_grid(WORKSPACE, small).points)
+    assert np.array_equal(np.array(reply["mean"]).ravel(), mean)
+
+
 def test_a_reply_over_map_max_bytes_is_refused_naming_the_option() -> None:
     """Refused before predicting when its least size is over, else once encoded; smaller ones pass."""
     server = MapServer(WORKSPACE, limits=MapLimits(max_bytes=10_000))
@@ -296,7 +353,10 @@ def test_the_daemon_declines_heavy_grids_only_while_the_renderer_serves() -> Non
 
 
 def _renderer_server(endpoint: str, limits: MapLimits, belief: Any) -> tuple[MapServer, MapRenderer]:
-    spec = RendererSpec(WORKSPACE, limits, renderer_endpoints(ZenohOptions(listen=[endpoint])), KEYS.map)
+    # `low` (nice 10): at the daemon's idle priority the child would not start while other sessions'
+    # jobs keep both cores busy (the idle priority has its own test).
+    zenoh = renderer_endpoints(ZenohOptions(listen=[endpoint]))
+    spec = RendererSpec(WORKSPACE, limits, zenoh, KEYS.map, priority="low")
     renderer = MapRenderer(spec, newest=lambda: belief.belief)
     return MapServer(WORKSPACE, limits=limits, renderer=renderer), renderer
 
@@ -356,7 +416,8 @@ async def _once_served(
 @pytest.mark.network
 async def test_a_heavy_grid_comes_from_the_renderers_session_byte_for_byte_the_light_path() -> None:
     """Over zenoh: one reply, from the renderer's session (not the daemon's), equal to the daemon's own
-    render of the same grid; small grids and refusals stay the daemon's; both bounds refused by name."""
+    render of the same grid; small grids and refusals stay the daemon's; both bounds refused by name;
+    the renderer runs at the spec's priority and its counters add up."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     limits = MapLimits(max_bytes=10_000, heavy_cells=100, timeout_s=WAIT_S)
     posterior = _posterior(2.0, 1)
@@ -405,8 +466,38 @@ async def test_a_heavy_grid_comes_from_the_renderers_session_byte_for_byte_the_l
             assert who == daemon_id
             assert b"res: 'abc'" in why
             assert renderer.renders == 1
+            pid = renderer.pid
+            assert pid is not None
+            assert os.getpriority(os.PRIO_PROCESS, pid) == 10
+            _wait_until(lambda: renderer.refused == 2)  # no map yet, over map_max_bytes: told over its pipe
+            figures = server.figures()
+            assert figures["priority"] == "nice 10"
+            assert figures["grids"] == 1
+            assert figures["bytes"] == len(body)
+            assert figures["renders"] >= 2  # the grid and the refused one; a render_seconds each
+            assert figures["render_seconds"] >= figures["last_render_seconds"] > 0
+            assert figures["refused_by_daemon"] >= 1  # the least size over map_max_bytes
     finally:
         server.close()
+    assert renderer.pid is None
+
+
+def test_the_daemons_renderer_starts_at_the_idle_priority() -> None:
+    """The child runs under SCHED_IDLE from its start (its imports included), not only once it serves:
+    set by the daemon right after the process starts."""
+    nowhere = ZenohOptions(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])  # no daemon there to serve
+    spec = RendererSpec(WORKSPACE, MapLimits(), renderer_endpoints(nowhere), KEYS.map)
+    renderer = MapRenderer(spec, newest=lambda: None)
+    try:
+        renderer.start()
+        _wait_until(lambda: renderer.pid is not None and renderer.priority != "")
+        pid = renderer.pid
+        assert pid is not None
+        assert renderer.priority == "SCHED_IDLE"
+        assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+        assert renderer.figures()["starts"] == 1
+    finally:
+        renderer.close()
     assert renderer.pid is None
 
 

@@ -499,6 +499,7 @@ class MapRenderer:
         self._process: BaseProcess | None = None
         self._serving = False
         self._closed = threading.Event()
+        self._started_at: float | None = None
         self.zid: str | None = None
         """The child's zenoh session id (its replies carry it)."""
         self.renders = 0
@@ -541,6 +542,12 @@ class MapRenderer:
         }
 
     @property
+    def starting_s(self) -> float | None:
+        """Seconds since the running child started, until it declares its queryable (then None)."""
+        since = self._started_at
+        return None if since is None else time.monotonic() - since
+
+    @property
     def closed(self) -> bool:
         """`close` was called: no child starts again."""
         return self._closed.is_set()
@@ -580,6 +587,7 @@ class MapRenderer:
             _serve, (theirs, self.spec), setup_for("missiond-map", self.spec.log_level, self.spec.log_format)
         )
         process.start()
+        self._started_at = time.monotonic()
         # At once: the child's imports (torch) take seconds of a core, which must not be the planner's.
         self.priority = lower_priority(process.pid, self.spec.priority) if process.pid else "unchanged"
         theirs.close()
@@ -595,6 +603,7 @@ class MapRenderer:
                 process.kill()
                 process.join(STOP_TIMEOUT_S)
             self._serving, self._process, self.zid = False, None, None  # only once it is gone
+            self._started_at = None
 
     def _serve_pipe(self, conn: Connection, process: BaseProcess) -> str:
         """Until the child stops, dies or the renderer closes: `stopped`, `died` or `closed`."""
@@ -614,7 +623,7 @@ class MapRenderer:
                     continue
                 kind, *rest = conn.recv()
                 if kind == "declared":
-                    self.zid, self._serving = str(rest[0]), True
+                    self.zid, self._serving, self._started_at = str(rest[0]), True, None
                     conn.send(("go",))  # after `serving`: a query in between gets no reply, never two
                 elif kind == "newest":
                     self._send_newest(conn, int(rest[0]))

@@ -441,6 +441,13 @@ class MapServer:
             return MapLimitError(f"{over} are answered by the map renderer, and none runs here")
         if self._renderer.closed:
             return MapLimitError("the map renderer is closed: the daemon is stopping")
+        starting_s = self._renderer.starting_s
+        if starting_s is not None and starting_s > self.limits.timeout_s:
+            return MapLimitError(  # its idle priority: the machine has had no CPU time to spare
+                f"the map renderer (it answers {over}) has been starting for {starting_s:.0f} s, longer"
+                f" than zenoh.map_timeout_s = {self.limits.timeout_s:g} s: it runs only on CPU time the"
+                " mission leaves idle, and there has been none; ask again later"
+            )
         return MapLimitError(f"the map renderer (it answers {over}) is starting: ask again in a few seconds")
 
     def grid_for(self, request: MapRequest) -> MapGrid:

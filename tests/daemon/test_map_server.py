@@ -484,20 +484,29 @@ async def test_a_heavy_grid_comes_from_the_renderers_session_byte_for_byte_the_l
 
 def test_the_daemons_renderer_starts_at_the_idle_priority() -> None:
     """The child runs under SCHED_IDLE from its start (its imports included), not only once it serves:
-    set by the daemon right after the process starts."""
+    set by the daemon right after the process starts. Starting for longer than map_timeout_s, the
+    daemon's refusal says why (no idle CPU time), naming the bound."""
     nowhere = ZenohOptions(listen=[f"tcp/127.0.0.1:{free_tcp_port()}"])  # no daemon there to serve
-    spec = RendererSpec(WORKSPACE, MapLimits(), renderer_endpoints(nowhere), KEYS.map)
+    limits = MapLimits(timeout_s=0.001)
+    spec = RendererSpec(WORKSPACE, limits, renderer_endpoints(nowhere), KEYS.map)
     renderer = MapRenderer(spec, newest=lambda: None)
+    server = MapServer(WORKSPACE, limits=limits, renderer=renderer)
     try:
-        renderer.start()
+        assert not server.declines(MapRequest(res=300))  # starts it
         _wait_until(lambda: renderer.pid is not None and renderer.priority != "")
         pid = renderer.pid
         assert pid is not None
         assert renderer.priority == "SCHED_IDLE"
         assert os.sched_getscheduler(pid) == os.SCHED_IDLE
         assert renderer.figures()["starts"] == 1
+        _wait_until(lambda: (renderer.starting_s or 0.0) > 0.001)
+        with pytest.raises(
+            MapLimitError, match=r"has been starting for \d+ s, longer than zenoh.map_timeout_s"
+        ):
+            server.answer(_posterior(1.0, 1), MapRequest(res=300))
+        assert server.figures()["refused_by_daemon"] == 1
     finally:
-        renderer.close()
+        server.close()
     assert renderer.pid is None
 
 

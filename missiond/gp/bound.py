@@ -388,15 +388,35 @@ def symmetric_from_lower(A: torch.Tensor) -> torch.Tensor:
     return torch.tril(A) + torch.tril(A, -1).mT
 
 
+PREDICT_BLOCK_BYTES = 1 << 20
+"""Bytes of one m x chunk float64 block of a prediction (the kernel block, A, B, their squares).
+
+A chunk holds about four such blocks at once; each is mapped and returned on its own
+(`launcher.MMAP_THRESHOLD_BYTES`), so the chunk bounds a prediction's transient memory. With a fixed
+4,096 points a chunk, a 10,000-point map at m = 280 peaked at +65 MB (the daemon's RSS swung 480 ->
+550 MB with every render); with 1 MB blocks (468 points) +9 MB, for the same CPU time (0.43 s).
+"""
+MIN_PREDICT_CHUNK = 64
+
+
+def predict_chunk(m: int) -> int:
+    """Points predicted at once with ``m`` inducing points: a block of `PREDICT_BLOCK_BYTES`."""
+    return max(MIN_PREDICT_CHUNK, PREDICT_BLOCK_BYTES // (8 * max(1, m)))
+
+
 def predict(
     post: Posterior,
     xs: torch.Tensor,
     lengthscale: torch.Tensor,
     outputscale: torch.Tensor,
-    chunk: int = 4096,
+    chunk: int | None = None,
     kernel: Kernel = "rbf",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Latent mean (centred) and variance at ``xs``, in chunks to bound memory; variance clamped >= 0."""
+    """Latent mean (centred) and variance at ``xs``, in chunks to bound memory; variance clamped >= 0.
+
+    ``chunk`` points at a time (by default `predict_chunk` of the inducing points' count).
+    """
+    chunk = chunk or predict_chunk(post.z.shape[0])
     means, variances = [], []
     for i in range(0, xs.shape[0], chunk):
         xc = xs[i : i + chunk]

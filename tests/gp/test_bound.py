@@ -9,7 +9,16 @@ import pytest
 import torch
 
 from missiond.gp import ExactGP, ExactGPOptions, Hyperparameters, StreamingSGP, StreamingSGPOptions
-from missiond.gp.bound import Jitter, OldSummary, Posterior, online_bound
+from missiond.gp.bound import (
+    MIN_PREDICT_CHUNK,
+    PREDICT_BLOCK_BYTES,
+    Jitter,
+    OldSummary,
+    Posterior,
+    online_bound,
+    predict,
+    predict_chunk,
+)
 from missiond.gp.exact_gp import log_marginal_likelihood
 from missiond.gp.hyperparameters import HyperparameterBounds, RawHyperparameters, tensors
 from missiond.gp.kernel import rbf
@@ -266,3 +275,30 @@ def test_prefix_bound_value_and_gradient_match_autograd() -> None:
             out.append(torch.cat([F.detach()[None], raw.raw.grad]))
         # tolerance report: measured agreement ~1e-9 relative
         torch.testing.assert_close(out[1], out[0], rtol=1e-6, atol=1e-7)
+
+
+def test_predict_chunk_bounds_each_block() -> None:
+    """A prediction's m x chunk blocks stay within PREDICT_BLOCK_BYTES (down to the least chunk)."""
+    for m in (1, 50, 280, 1500):
+        chunk = predict_chunk(m)
+        assert chunk * m * 8 <= PREDICT_BLOCK_BYTES
+        assert (chunk + 1) * m * 8 > PREDICT_BLOCK_BYTES or chunk >= PREDICT_BLOCK_BYTES // 8
+    assert predict_chunk(100_000) == MIN_PREDICT_CHUNK
+
+
+def test_predict_in_chunks_equals_one_chunk() -> None:
+    """The default chunks (fewer points than asked for) give the one-chunk prediction."""
+    x = random_points(400, seed=13)
+    gp = StreamingSGP(StreamingSGPOptions(steps_per_update=3, kernel="rbf", warmup_samples=0), seed=0)
+    gp.update(x, synthetic_field(x))
+    post, h, origin = gp._post, gp.hyperparameters, gp._origin
+    assert post is not None
+    assert h is not None
+    assert origin is not None
+    xs = torch.tensor(random_points(3 * predict_chunk(post.z.shape[0]) + 7, seed=14) - origin)
+    ls, os, _ = tensors(h)
+    with torch.no_grad():
+        mean, var = predict(post, xs, ls, os, kernel="rbf")
+        whole_mean, whole_var = predict(post, xs, ls, os, chunk=xs.shape[0], kernel="rbf")
+    torch.testing.assert_close(mean, whole_mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(var, whole_var, rtol=1e-12, atol=1e-12)

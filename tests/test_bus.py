@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from pathlib import Path
 
 import pytest
 
@@ -24,6 +25,22 @@ def test_bus_config_never_scouts_by_multicast() -> None:
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
     assert json.loads(config.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7999"]
     assert json.loads(config.get_json("mode")) == "peer"
+
+
+async def test_bus_large_messages_map_no_shared_memory() -> None:
+    """A 64 KB put between two sessions arrives without a zenoh pool in /dev/shm mapped by the process."""
+    server, client = _pair()
+    async with ZenohBus(server) as bus_a, ZenohBus(client) as bus_b:
+        messages = bus_a.subscribe("missiond/test/large")
+        first = asyncio.ensure_future(anext(messages))
+        for _ in range(100):  # the peers connect asynchronously: publish until one arrives
+            bus_b.put("missiond/test/large", bytes(65536))
+            await asyncio.wait([first], timeout=0.1)
+            if first.done():
+                break
+        assert len((await first).payload) == 65536
+        maps = Path("/proc/self/maps").read_text().splitlines()  # noqa: ASYNC240  # a kernel file: instant
+        assert {line.split()[-1] for line in maps if line.endswith(".zenoh")} == set()
 
 
 async def test_bus_subscriber_receives_puts_from_another_session() -> None:

@@ -78,12 +78,18 @@ def zenoh_config(section: ZenohOptions) -> zenoh.Config:
 
     Zenoh's own default listens on every interface and scouts by multicast; a boat's computer must
     not do either unless the operator writes it into `zenoh.config_file` and the endpoints here.
+    Shared memory is off too: by default each session puts messages over 3 KB (posteriors, batches,
+    map replies, the status) into a 16 MB pool of its own in /dev/shm that every local peer maps, so the
+    daemon's resident memory held each peer's pool, and a restarted GP worker's new one beside the dead
+    worker's, never unmapped (+16 MB a restart in the soak). Over loopback a copy of a 1 MB posterior
+    costs nothing that matters, and a reply larger than the pool never used it.
     """
     config = zenoh.Config.from_file(section.config_file) if section.config_file else zenoh.Config()
     config.insert_json5("mode", json.dumps(section.mode))
     config.insert_json5("listen/endpoints", json.dumps(section.listen))
     config.insert_json5("connect/endpoints", json.dumps(section.connect))
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 

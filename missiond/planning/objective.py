@@ -17,9 +17,11 @@ is its mean value per metre, as the paper's I(v) = h(v) / d(v):
   The slope is taken by central differences of the posterior mean (4 more points per point).
 
 With a footprint (`footprint_share`), the variance is first multiplied by the share of a disc around
-the point that is free water: a sample informs the map around it, and on the edge of the field or
-beside an obstacle half of that disc is not mapped at all. A stationary GP's variance is highest
-exactly there (its data lie on one side only), so without it the boat is drawn along the boundary.
+the point that is free water, or replaced by the disc's mean variance with land and obstacles counted
+as zero (`footprint_variance`: roughly the variance a sample there can take away). A sample informs
+the map around it, and on the edge of the field or beside an obstacle half of that disc is not mapped
+at all. A stationary GP's variance is highest exactly there (its data lie on one side only), so
+without a footprint the boat is drawn along the boundary.
 """
 
 from __future__ import annotations
@@ -86,8 +88,9 @@ def objective_at(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(entropy in nats, objective value) at every row of `xs` (n, 2), from one batched predict.
 
-    `share` (n,) in (0, 1], when given, scales the variance the value is computed from (the
-    footprint's free share); the entropy returned is always that of the variance itself.
+    `share` (n,) > 0, when given, scales the variance the value is computed from (the footprint's
+    free share, or its mean variance over the point's own); the entropy returned is always that of
+    the variance itself.
     """
     points = np.ascontiguousarray(np.asarray(xs, dtype=np.float64).reshape(-1, 2))
     n = points.shape[0]
@@ -141,3 +144,22 @@ def _disc_stencil(radius_m: float) -> NDArray[np.float64]:
         angle = np.arange(8) * (np.pi / 4) + ring * (np.pi / 8)
         offsets.append((ring / 3) * radius_m * np.column_stack([np.cos(angle), np.sin(angle)]))
     return np.concatenate(offsets)
+
+
+def footprint_variance(
+    belief: Belief,
+    points_free: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    xs: NDArray[np.float64],
+    radius_m: float,
+) -> NDArray[np.float64]:
+    """Mean posterior variance over a disc of `radius_m` around each row of `xs`, land counted as zero.
+
+    The same 25 probes as `footprint_share`, in one batched predict.
+    """
+    points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
+    stencil = _disc_stencil(radius_m)
+    probe = (points[:, None, :] + stencil[None, :, :]).reshape(-1, 2)
+    free = points_free(probe)
+    _, var = _predict(belief, probe)
+    disc: NDArray[np.float64] = np.where(free, var, 0.0).reshape(points.shape[0], -1).mean(axis=1)
+    return disc

@@ -63,6 +63,7 @@ class PlannerOptions(Options):
     completion_blocked: Literal["skip", "cut"] = _like(RRTStarOptions, "completion_blocked")
     final_horizon_m: float | None = _like(RRTStarOptions, "final_horizon_m")
     footprint_m: float | None = _like(RRTStarOptions, "footprint_m")
+    footprint_kind: Literal["share", "variance"] = _like(RRTStarOptions, "footprint_kind")
     objective: Literal["entropy", "variance", "gradient"] = _like(RRTStarOptions, "objective")
     gradient_weight: float = _like(RRTStarOptions, "gradient_weight")
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
@@ -81,6 +82,10 @@ class PlannerOptions(Options):
             raise InvalidOptionError(
                 "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
             )
+        if self.footprint_kind not in ("share", "variance"):
+            raise InvalidOptionError(
+                "footprint_kind", f"{self.footprint_kind!r} is not one of 'share', 'variance'"
+            )
         if self.objective not in OBJECTIVES:
             allowed = ", ".join(repr(name) for name in OBJECTIVES)
             raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
@@ -97,6 +102,7 @@ class PlannerOptions(Options):
             completion_blocked=self.completion_blocked,
             final_horizon_m=self.final_horizon_m,
             footprint_m=self.footprint_m,
+            footprint_kind=self.footprint_kind,
             objective=self.objective,
             gradient_weight=self.gradient_weight,
             seed=self.seed,

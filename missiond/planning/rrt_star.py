@@ -62,9 +62,15 @@ from numpy.typing import NDArray
 
 from missiond.options import InvalidOptionError, Options, option
 from missiond.planning.acquisition import AcquisitionOptions, maximise_entropy
-from missiond.planning.entropy import length_weighted_mean
+from missiond.planning.entropy import VAR_FLOOR, length_weighted_mean, variance_at
 from missiond.planning.errors import PlanningError
-from missiond.planning.objective import OBJECTIVES, ObjectiveName, footprint_share, objective_at
+from missiond.planning.objective import (
+    OBJECTIVES,
+    ObjectiveName,
+    footprint_share,
+    footprint_variance,
+    objective_at,
+)
 from missiond.planning.protocol import Belief, PointLike
 from missiond.planning.request import PlanRequest
 from missiond.planning.route import Route
@@ -121,6 +127,10 @@ class RRTStarOptions(Options):
         open_low=True,
         doc="scale the variance by the free share of a disc this wide around each point (unset: off)",
     )
+    footprint_kind: Literal["share", "variance"] = option(
+        "share",
+        doc="footprint_m: scale by the disc's free share, or use its mean variance (land as zero)",
+    )
     final_horizon_m: float | None = option(
         None, 0.0, None, open_low=True, doc="with at most this budget left, one plan spans all of it"
     )
@@ -147,6 +157,10 @@ class RRTStarOptions(Options):
         if self.completion_blocked not in ("skip", "cut"):
             raise InvalidOptionError(
                 "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
+            )
+        if self.footprint_kind not in ("share", "variance"):
+            raise InvalidOptionError(
+                "footprint_kind", f"{self.footprint_kind!r} is not one of 'share', 'variance'"
             )
         if self.objective not in OBJECTIVES:
             allowed = ", ".join(repr(name) for name in OBJECTIVES)
@@ -242,7 +256,11 @@ class InformativeRRTStar:
         """(entropy, objective value) at `xs`: the score's value and the entropy the route reports."""
         opts = self.options
         share = None
-        if opts.footprint_m is not None:
+        if opts.footprint_m is not None and opts.footprint_kind == "variance":
+            disc = footprint_variance(belief, self.workspace.points_free, xs, opts.footprint_m)
+            centre = variance_at(belief, xs)
+            share = np.maximum(disc, VAR_FLOOR) / centre
+        elif opts.footprint_m is not None:
             share = footprint_share(self.workspace.points_free, xs, opts.footprint_m)
         return objective_at(belief, xs, opts.objective, opts.gradient_weight, 0.5 * opts.step_m, share)
 

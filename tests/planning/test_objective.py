@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from missiond.options import InvalidOptionError
 from missiond.planning import InformativeRRTStar, PlanningError, RRTStarOptions, Workspace
 from missiond.planning.entropy import entropy_at
-from missiond.planning.objective import ObjectiveName, footprint_share, objective_at
+from missiond.planning.objective import ObjectiveName, footprint_share, footprint_variance, objective_at
 from missiond.planning.planner_options import PlannerOptions
 from tests.planning.beliefs import BumpBelief, ConstantBelief, SumBelief
 
@@ -163,3 +163,14 @@ def test_footprint_keeps_the_route_off_the_fields_edge(synthetic_ws: Workspace) 
         ends[footprint_m] = InformativeRRTStar(synthetic_ws, options).plan(start, belief, 400.0).end
     assert ends[None][1] > 85.0
     assert ends[10.0][1] < 65.0
+
+
+def test_footprint_variance_is_the_discs_mean_with_land_as_zero(synthetic_ws: Workspace) -> None:
+    """With the same variance everywhere the disc's mean variance is that variance times its free share;
+    near a bump it is the bump's average over the disc, below its peak."""
+    xs = np.array([[50.0, 85.0], [50.0, 99.0]])
+    flat = footprint_variance(ConstantBelief(2.0), synthetic_ws.points_free, xs, 10.0)
+    np.testing.assert_allclose(flat, 2.0 * footprint_share(synthetic_ws.points_free, xs, 10.0))
+    bump = BumpBelief((50.0, 85.0), width_m=5.0, height=1.0, floor=0.0)
+    disc = footprint_variance(bump, synthetic_ws.points_free, xs[:1], 10.0)
+    assert 0.2 < disc[0] < 0.9

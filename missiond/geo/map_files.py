@@ -9,8 +9,10 @@ attributes naming the method, its hyperparameters and the missiond version.
 from __future__ import annotations
 
 import importlib
+import logging
 import math
 import os
+import tempfile
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -19,9 +21,12 @@ from typing import Any
 import numpy as np
 
 from missiond import __version__
+from missiond.geo.frame import Frame
 from missiond.geo.grid import MapGrid
 from missiond.geo.samples_log import SampleTable
 from missiond.geo.track import Track
+
+logger = logging.getLogger(__name__)
 
 NODATA = -9999.0
 """The GeoTIFF's nodata: a number (not NaN) so that every GIS reads the mask the same way."""
@@ -46,14 +51,29 @@ class MapMetadata:
     title: str = "missiond survey map"
 
 
-def preload_writers() -> None:
+def preload_writers(frame: Frame | None = None) -> None:
     """Import the writers' libraries now (GDAL, HDF5: about 80 MB resident) rather than at the end.
 
     The daemon calls it at start-up: a mission's memory is then what it will need at its final save,
-    and a boat short of memory finds out before the survey, not while writing its last map.
+    and a boat short of memory finds out before the survey, not while writing its last map. With the
+    mission's `frame`, a 2 x 2 map is also written once to a temporary directory: the first write
+    itself cost another 60 MB (GDAL's drivers, HDF5's and xarray's first file, measured in one
+    process), which the soak saw as a jump at the final save, after the mark; a full-size write after
+    it adds 6 MB.
     """
     for name in ("rasterio", "rasterio.crs", "xarray", "h5netcdf"):
         importlib.import_module(name)
+    if frame is None:
+        return
+    grid = MapGrid(frame, np.array([0.5, 1.5]), np.array([1.5, 0.5]), np.zeros((2, 2)), np.ones((2, 2)), 1.0)
+    track = Track(np.zeros(2), np.zeros(2), np.ones(2))
+    samples = SampleTable(np.zeros(2), np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2, dtype=np.int64))
+    try:
+        with tempfile.TemporaryDirectory(prefix="missiond-writers-") as directory:
+            write_geotiff(Path(directory) / "warm-up.tif", grid)
+            write_netcdf(Path(directory) / "warm-up.nc", grid, track, samples)
+    except (OSError, RuntimeError, ValueError) as exc:  # a full /tmp: the final save then pays for it
+        logger.warning("map writers not warmed up: %s", exc)
 
 
 def write_geotiff(path: str | Path, grid: MapGrid, metadata: MapMetadata | None = None) -> Path:

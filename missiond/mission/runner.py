@@ -167,7 +167,8 @@ class MissionRunner:
         planner = ProcessPlanner(config)
         stack.callback(planner.close)
         warming = asyncio.ensure_future(asyncio.to_thread(planner.warm_up))  # in parallel, too
-        writers = asyncio.ensure_future(asyncio.to_thread(preload_writers))  # the final save's memory, now
+        # The final save's memory, now (its libraries, and one tiny write: geo/map_files.py).
+        writers = asyncio.ensure_future(asyncio.to_thread(preload_writers, self.frame))
         ingest = self._ingest(bus, mapper)
         shared = self._fleet_samples(bus, ingest, mapper)
         self.aggregator.ignored = lambda: dict(ingest.ignored)

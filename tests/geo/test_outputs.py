@@ -272,3 +272,15 @@ def test_outputs_recorder_survives_a_failing_log(tmp_path: Path) -> None:
     assert not recorder.sample(EPOCH_S + 2, 3.0, 3.0, -3.5)
     assert recorder.write_errors == 2
     assert not recorder.sample(EPOCH_S + 3, float("nan"), 3.0, -3.5)
+
+
+def test_preload_writers_writes_once_and_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The start-up warm-up writes its 2 x 2 map in a temporary directory it removes."""
+    from missiond.geo.map_files import preload_writers
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr("tempfile.tempdir", None)  # read TMPDIR again
+    preload_writers(Frame(*ORIGIN))
+    assert list(tmp_path.iterdir()) == []

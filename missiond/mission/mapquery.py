@@ -5,8 +5,8 @@
 - `res`: cells a side, 2..1000 (default 100);
 - `layer`: `mean`, `var`, `entropy` or `all` (default);
 - `bbox`: `x0,y0,x1,y1` in local metres, x0 < x1 and y0 < y1 (default: the workspace);
-- `format`: `npz` (default: `x_m`, `y_m` cell centres, one (len(y_m), len(x_m)) array per layer, `free`)
-  or `json` (the same arrays as nested lists, NaN as null).
+- `format`: `npz` (default: `x_m`, `y_m` cell centres, one (len(y_m), len(x_m)) array per layer, `free`,
+  `prediction`) or `json` (the same arrays as nested lists, NaN as null).
 
 Parameters are separated by `;` (zenoh's form) or `&`. Anything else is a `MapSelectorError` naming the
 parameter, which the bus answers with `reply_err`.
@@ -298,11 +298,11 @@ def prediction_grid(cells: MapGrid, scale_m: float | None) -> PredictionGrid:
         counts.append(min(max(wanted, least), most))
     if counts[0] >= nx or counts[1] >= ny:
         return PredictionGrid()
-    return PredictionGrid(
-        np.linspace(cells.x_m[0], cells.x_m[-1], counts[0]),
-        np.linspace(cells.y_m[0], cells.y_m[-1], counts[1]),
-        float(scale_m),
-    )
+    x_m = np.linspace(cells.x_m[0], cells.x_m[-1], counts[0])
+    y_m = np.linspace(cells.y_m[0], cells.y_m[-1], counts[1])
+    if not (np.all(np.diff(x_m) > 0) and np.all(np.diff(y_m) > 0)):
+        return PredictionGrid()  # a bbox narrower than float64 resolves: the spline needs distinct nodes
+    return PredictionGrid(x_m, y_m, float(scale_m))
 
 
 def prediction_for(model: Regressor, cells: MapGrid) -> PredictionGrid:

@@ -512,10 +512,12 @@ def test_the_daemons_renderer_starts_at_the_idle_priority() -> None:
 
 @pytest.mark.network
 async def test_a_heavy_render_past_map_timeout_s_is_refused_and_the_next_renderer_answers() -> None:
-    """A million-cell JSON grid with a 0.5 s bound: the renderer's session refuses it naming the bound,
+    """A million-cell JSON grid with a 1 s bound: the renderer's session refuses it naming the bound,
     the child ends and another takes over, which answers the next query."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    limits = MapLimits(heavy_cells=100, timeout_s=0.5)
+    # Its JSON encoding alone is 1.5-2.5 s of a core; a res-12 grid a few ms, but a fresh child at nice 10
+    # on a loaded machine once took over 0.5 s for it.
+    limits = MapLimits(heavy_cells=100, timeout_s=1.0)
     mapper = cast(Any, type("WithBelief", (), {"belief": _posterior(2.0, 1)})())
     server, renderer = _renderer_server(endpoint, limits, mapper)
     try:
@@ -536,9 +538,9 @@ async def test_a_heavy_render_past_map_timeout_s_is_refused_and_the_next_rendere
             [(ok, why, who)] = await asyncio.to_thread(_ask, client, KEYS.map + "?res=1000;format=json")
             assert not ok
             assert who == first
-            assert b"over zenoh.map_timeout_s = 0.5 s: stopped" in why
+            assert b"over zenoh.map_timeout_s = 1 s: stopped" in why
             again = await _once_served(client, renderer, KEYS.map + "?res=12;layer=mean")
-            assert [ok for ok, _, _ in again] == [True]
+            assert [ok for ok, _, _ in again] == [True], again
             assert renderer.zid != first
             assert renderer.stopped == 1
     finally:

@@ -443,10 +443,11 @@ class MapServer:
             return MapLimitError("the map renderer is closed: the daemon is stopping")
         starting_s = self._renderer.starting_s
         if starting_s is not None and starting_s > self.limits.timeout_s:
-            return MapLimitError(  # its idle priority: the machine has had no CPU time to spare
+            return MapLimitError(  # its priority: the machine has had no CPU time to spare for it
                 f"the map renderer (it answers {over}) has been starting for {starting_s:.0f} s, longer"
-                f" than zenoh.map_timeout_s = {self.limits.timeout_s:g} s: it runs only on CPU time the"
-                " mission leaves idle, and there has been none; ask again later"
+                f" than zenoh.map_timeout_s = {self.limits.timeout_s:g} s: it runs at"
+                f" {self._renderer.priority or 'a low priority'}, on CPU time the mission leaves over,"
+                " and has had none; ask again later"
             )
         return MapLimitError(f"the map renderer (it answers {over}) is starting: ask again in a few seconds")
 

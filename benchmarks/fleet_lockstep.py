@@ -44,6 +44,10 @@ ABLATIONS = {
     "(`--fleet-survey-each`; both rows)",
     "fleet-synthetic-goal": "### Ablation: the line on to the other boat's x* counted too "
     "(`--set fleet.count_goal=true`, before the regions)",
+    "fleet-swan-cells": "### Swan, compact cells instead of sectors (`fleet.region_anchor_m=[]`, "
+    "survey split; flown at commit 4442be5)",
+    "fleet-swan-survey-each": "### Swan, compact cells, every boat surveying 40 s (`--fleet-survey-each`, "
+    "fleet.region_anchor_m=[])",
 }
 """Run directories of variants (not run by this script, not counted in its exit code), shown if present."""
 
@@ -143,13 +147,15 @@ a single-boat run, and one shared map (StreamingSGP) learning every boat's accep
 `gp.update_period_s`. Coordinated boats plan among the others' positions, routes not yet driven and x*
 (`missiond.planning.fleet`: the routes' samples to come lower the variance the planner scores;
 `fleet.separation_m` = 10 m around each other boat and route is an obstacle for the plan), and each
-explores its own region first: the free water split into K regions of equal area (a power diagram),
-the i-th boat by id taking the i-th region along the longer side, and outside its region a boat counts
-`fleet.outside_region_variance` = 0.1 of the map's variance. Uncoordinated boats share the map only.
+explores its own region first: the free water split into K regions of equal area, and outside its
+region a boat counts `fleet.outside_region_variance` = 0.1 of the map's variance. On the synthetic
+field the regions are compact cells (a power diagram; the i-th boat by id takes the i-th along the
+longer side); on Swan, whose fleet launches from the window's south-west corner, they are sectors
+around that point (`[fleet] region_anchor_m = [300, 300]` in `configs/bench-swan.toml`; the i-th boat
+by id takes the i-th from the north). Uncoordinated boats share the map only.
 Boat k starts 2 x separation east of the configured start. A boat splitting the budget surveys 1/K
 of `mission.initial_survey_s` first (the same total survey as one boat: 2 x 20 s of 40 s; 3 boats
-survey 20 s each, the survey's floor of two GP periods); the Swan runs below were flown before that,
-each boat surveying 40 s of its 1000 s (`--fleet-survey-each`).
+survey 13.3 s each).
 
 Rows: one boat with the config's whole budget (the reference); K boats splitting it (each 1/K of the
 distance and the mission time: the same total distance in 1/K of the time), coordinated and not; K
@@ -174,6 +180,23 @@ over one boat's of the same seed, mean of the per-seed ratios; the tables below 
 - regions at 0.1 and the survey split (1/K of it a boat): 0.88x one boat, 0.54x uncoordinated (whose
   own final RMSE rose from 0.39 to 0.59 on these seeds with the shorter survey: two boats that
   survey less and do not coordinate overlap more); kept: the first tables below.
+
+On Swan (2 boats splitting the budget, coordinated, seeds 0-3 unless said):
+
+- compact cells, each boat surveying 40 s: 1.65x one boat; with the survey split (20 s each): 1.39x
+  (0.548, 0.593, 0.378, 0.626); the tables at the end. The cells split the square window west/east;
+  launched from its south-west corner, the east boat drove about 300 m of its 1000 m through the
+  west cell first, and the fleet's error sat in the south-east quadrant that boat never reached
+  (quadrant RMSE 1.03, 1.19, 0.55 on s0, s3, s2 against one boat's 0.67, 0.43, 0.33);
+- the shared map learning every 5 s (gp.update_period_s / K: one boat's batch size and number of
+  updates; hypothesis: the online bound's hyperparameters got half the learning steps): s0 0.530,
+  s2 0.517 (0.548, 0.378 at 10 s), not kept; one boat's own s0 tracks replayed into a fresh
+  StreamingSGP with half its updates (every 20 s) end at 0.421 against 0.418: the number of updates
+  is not what the fleet lacks, where its samples lie is (the map is a trend over the window: the
+  learned lengthscales end at 300-500 m, the bounds' cap, on both);
+- the last batch is learned before the final score in both (one code path: `FleetEpisode` flies the
+  single boat too; `update(final=True)` then the score);
+- sectors around the launch corner (kept): see the Swan table; both boats start at their region.
 
 Reproduce:
 

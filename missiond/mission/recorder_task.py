@@ -17,7 +17,8 @@ import json
 import math
 import threading
 import time
-from dataclasses import asdict, replace
+from collections import deque
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -42,11 +43,20 @@ TRACK_STEP_M = 2.0
 """The recorded track keeps one point every this far (the reporter's `path` track does the same)."""
 TRACK_POINTS = 5000
 """Past this many points the track's resolution is halved rather than its start forgotten."""
+MAX_WAITING_MAPS = 4
+"""Queued posterior maps that keep their beliefs (a restored model and its state, a few MB each)."""
 PREDICT_CHUNK = 128
 """Map cells predicted at once. Between chunks the recorder's thread gives the GIL back: on a loaded
 2-core machine a 64 x 64 grid predicted at once, twice a wall second, raised the loop's lag p99 from 4 to
 24 ms; 512 cells at a time to 16 ms, 128 at a time in the reniced thread to 8-9 ms
 (`benchmarks/bench_recording.py`, docs/recording.md)."""
+
+
+@dataclass(eq=False)  # found in the waiting queue by identity
+class _WaitingMap:
+    """A queued map job's belief; None once the job took it or a newer posterior replaced it."""
+
+    belief: Belief | None
 
 
 class MissionRecorder:
@@ -81,6 +91,10 @@ class MissionRecorder:
         self.track: list[tuple[float, float]] = []
         self._route = np.zeros((0, 2))
         self.recorder: Recorder | None = None
+        self._waiting_maps: deque[_WaitingMap] = deque()
+        """Posteriors whose maps are queued, not started, oldest first (the recorder's thread takes them)."""
+        self._maps_lock = threading.Lock()
+        self.maps_superseded = 0
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -92,7 +106,7 @@ class MissionRecorder:
         header = self._header(path)
         # Opening the file and binding the server touch the disk and the network: not on the loop.
         self.recorder = await asyncio.to_thread(Recorder, self.options, self.config.viewer, path, header)
-        self.status.recording = self.recorder.figures()
+        self.status.recording = self._figures(self.recorder)
         return self
 
     async def __aexit__(
@@ -102,7 +116,7 @@ class MissionRecorder:
         recorder, self.recorder = self.recorder, None
         if recorder is not None:
             await asyncio.to_thread(recorder.close)
-            self.status.recording = recorder.figures()
+            self.status.recording = self._figures(recorder)
 
     def _header(self, path: Path | None) -> Header:
         frame = self.frame
@@ -152,6 +166,9 @@ class MissionRecorder:
             created_ns=time.time_ns(),
         )
 
+    def _figures(self, recorder: Recorder) -> dict[str, Any]:
+        return {**recorder.figures(), "maps_superseded": self.maps_superseded}
+
     # -- hooks (on the loop: each only queues a job) -------------------------------------------------
 
     def _now_ns(self) -> int:
@@ -167,7 +184,13 @@ class MissionRecorder:
         self._offer(ch.SAMPLES.name, lambda: [(ch.SAMPLES.name, ch.json_message(record), t_ns)])
 
     def posterior(self, belief: Belief) -> None:
-        """A new belief: its map on the grid (predicted in the recorder's thread) and its figures."""
+        """A new belief: its map on the grid (predicted in the recorder's thread) and its figures.
+
+        At most `MAX_WAITING_MAPS` queued maps keep their beliefs: past them the oldest waiting one is
+        released (its map skipped, counted in `status.recording["maps_superseded"]`), so a recorder
+        thread that is behind holds a few restored models, not one per queued posterior (a queue of
+        `recording.queue_size` jobs could otherwise hold hundreds).
+        """
         s = self.status
         info = {
             "batch_id": belief.batch_id,
@@ -178,13 +201,26 @@ class MissionRecorder:
             "mission_time_s": self.mission_time.now_s(),
         }
         t_ns, recorder = self._now_ns(), self.recorder
-        if recorder is not None:
-            abandoned = recorder.abandoned
-            recorder.offer(ch.MAP.name, lambda: self._map_messages(belief, info, t_ns, abandoned))
+        if recorder is None:
+            return
+        slot = _WaitingMap(belief)
+        with self._maps_lock:
+            self._waiting_maps.append(slot)
+            if len(self._waiting_maps) > MAX_WAITING_MAPS:
+                self._waiting_maps.popleft().belief = None  # its map is skipped: newer ones wait
+                self.maps_superseded += 1
+        abandoned = recorder.abandoned
+        recorder.offer(ch.MAP.name, lambda: self._map_messages(slot, info, t_ns, abandoned))
 
     def _map_messages(
-        self, belief: Belief, info: dict[str, Any], t_ns: int, abandoned: threading.Event
+        self, slot: _WaitingMap, info: dict[str, Any], t_ns: int, abandoned: threading.Event
     ) -> list[Message]:
+        with self._maps_lock:
+            belief, slot.belief = slot.belief, None
+            if slot in self._waiting_maps:
+                self._waiting_maps.remove(slot)
+        if belief is None:
+            return []  # superseded while it waited (counted when it was)
         mean, sd = np.full(len(self._centres), np.nan), np.full(len(self._centres), np.nan)
         water = np.flatnonzero(self._water)
         for start in range(0, len(water), PREDICT_CHUNK):
@@ -285,6 +321,6 @@ class MissionRecorder:
     def _status(self) -> None:
         if self.recorder is None:
             return
-        self.status.recording = self.recorder.figures()
+        self.status.recording = self._figures(self.recorder)
         t_ns, snapshot = self._now_ns(), self.status.to_dict()
         self._offer(ch.STATUS.name, lambda: [(ch.STATUS.name, ch.json_message(snapshot), t_ns)])

@@ -5,7 +5,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import json
+import threading
+import weakref
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, cast
@@ -17,14 +20,14 @@ from missiond.clock import LockstepClock
 from missiond.config import MissionConfig
 from missiond.gp import ExactGP
 from missiond.mission.mapper import Belief
-from missiond.mission.recorder_task import MissionRecorder
+from missiond.mission.recorder_task import MAX_WAITING_MAPS, MissionRecorder
 from missiond.mission.samples import Sample
 from missiond.mission.status import MissionStatus
 from missiond.mission.status_aggregator import MissionTime
 from missiond.mission.world import build_frame
 from missiond.planning import PlanInfo, Route, Workspace
+from missiond.recording import Message, iter_recorded
 from missiond.recording import channels as ch
-from missiond.recording import iter_recorded
 from missiond.vehicle.link import MavlinkLink, PositionFix
 from tests.daemon.support import eventually
 from tests.recording.support import protobuf_fields
@@ -106,6 +109,32 @@ async def test_hooks_record_samples_maps_routes_and_events_with_the_frame(tmp_pa
     np.testing.assert_allclose(cells[water, 0], mean, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(cells[water, 1], np.sqrt(var), rtol=1e-5, atol=1e-5)
     assert messages[ch.MAP.name].log_time_ns == int(1.7e9 * 1e9)  # the mission clock moved to UTC
+
+
+async def test_a_recorder_behind_holds_the_newest_waiting_beliefs_only(tmp_path: Path) -> None:
+    """Ten posteriors queued behind a stuck job: the newest MAX_WAITING_MAPS stay held and are recorded."""
+    recorder = _recorder(tmp_path)
+    beliefs = [dataclasses.replace(_belief(), batch_id=i) for i in range(10)]
+    held = [weakref.ref(b) for b in beliefs]
+    release = threading.Event()
+
+    def stuck() -> list[Message]:
+        release.wait(30.0)  # the recorder's thread is behind until the posteriors are queued
+        return []
+
+    async with recorder:
+        assert recorder.recorder is not None
+        recorder.recorder.offer(ch.EVENTS.name, stuck)
+        for belief in beliefs:
+            recorder.posterior(belief)
+        del beliefs, belief
+        gc.collect()
+        assert [ref() is not None for ref in held] == [False] * 6 + [True] * MAX_WAITING_MAPS
+        release.set()
+    maps = [m for m in iter_recorded(tmp_path / "mission.mcap") if m.topic == ch.POSTERIOR.name]
+    assert [m.json()["batch_id"] for m in maps] == [6, 7, 8, 9]
+    assert recorder.status.recording["maps_superseded"] == 6
+    assert recorder.status.recording["dropped"] == 0
 
 
 async def test_a_resume_writes_a_new_segment_and_keeps_the_first(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -66,6 +67,8 @@ class Soak:
     status: dict[str, Any] = field(default_factory=dict)
     exit_code: int = -1
     wall_s: float = 0.0
+    load: list[tuple[float, float, float]] = field(default_factory=list)
+    """The load average at the start and at the end (the machine may be shared)."""
 
 
 def _rss_mb(pid: int) -> float:
@@ -133,6 +136,7 @@ async def run(soak: Soak) -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     state = Path(tempfile.mkdtemp(prefix="bench-soak-"))
     began = time.monotonic()
+    soak.load.append(psutil.getloadavg())
     args = _daemon_args(soak, endpoint, state)
     daemon = await asyncio.create_subprocess_exec(*args, cwd=ROOT, stdout=asyncio.subprocess.DEVNULL)
     try:
@@ -144,6 +148,7 @@ async def run(soak: Soak) -> None:
             daemon.kill()
             await daemon.wait()
     soak.wall_s = time.monotonic() - began
+    soak.load.append(psutil.getloadavg())
     status_file = state / "status.json"
     soak.status = json.loads(status_file.read_text()) if status_file.exists() else {}
 
@@ -163,13 +168,31 @@ def _growth(samples: list[Sample], mark: Sample, name: str) -> tuple[float, floa
     return getattr(mark, f"{name}_mb"), max(after) if after else float("nan")
 
 
+def _drift(samples: list[Sample], mark: Sample, name: str) -> str:
+    """The level, not the peaks: medians of the first and last five samples from the mark to the drain,
+    and the range between (a render or a posterior restore in flight lifts a single sample)."""
+    mapping = [
+        v
+        for s in samples
+        if s.wall_s >= mark.wall_s and s.phase != "finishing" and (v := getattr(s, f"{name}_mb")) == v
+    ]
+    if len(mapping) < 10:
+        return f"  {name}: too few samples before the drain for a drift"
+    first, last = statistics.median(mapping[:5]), statistics.median(mapping[-5:])
+    return (
+        f"  {name}: median of the first five samples after the mark {first:.0f} MB, of the last five"
+        f" before the drain {last:.0f} MB ({last / first - 1.0:+.1%}); range {min(mapping):.0f}-"
+        f"{max(mapping):.0f} MB"
+    )
+
+
 def report(soak: Soak) -> tuple[list[str], list[tuple[bool, str]]]:
     """The report's lines and the goals."""
     lines = [
         f"mission {soak.mission_s:.0f} s at {soak.clock}: wall {soak.wall_s:.0f} s, exit {soak.exit_code},"
         f" phase {soak.status.get('phase')}, {soak.status.get('gp_updates')} GP updates,"
         f" {soak.status.get('inducing_points')} inducing points, map queries {soak.map_ok} ok /"
-        f" {soak.map_failed} failed",
+        f" {soak.map_failed} failed; load average {_load(soak)}",
         "",
         f"{'wall s':>7}{'mission s':>10}{'phase':>10}{'daemon MB':>11}{'worker MB':>11}{'others MB':>11}"
         f"{'inducing':>10}{'updates':>9}",
@@ -206,7 +229,14 @@ def report(soak: Soak) -> tuple[list[str], list[tuple[bool, str]]]:
         if before_drain:
             most = max(before_drain)
             lines.append(f"  {name}: largest before the drain {most:.0f} MB ({most / at - 1.0:+.1%})")
+        lines.append(_drift(soak.samples, mark, name))
     return lines, goals
+
+
+def _load(soak: Soak) -> str:
+    """'start a / b / c, end a / b / c' (1, 5 and 15 minutes)."""
+    named = zip(("start", "end"), soak.load, strict=False)
+    return ", ".join(f"{when} {' / '.join(f'{v:.1f}' for v in avg)}" for when, avg in named)
 
 
 def write(lines: list[str], goals: list[tuple[bool, str]], soak: Soak) -> None:

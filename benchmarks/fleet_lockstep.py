@@ -78,7 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         records = json.loads((out / "results.json").read_text())["runs"]
         verdicts, misses = goals(records)
         failed += misses
-        sections.append(((out / "summary.md").read_text(), verdicts))
+        sections.append(
+            ((out / "summary.md").read_text() + "\n" + where(out, CONFIGS[name], records), verdicts)
+        )
     for name, label in ABLATIONS.items():  # measured once by hand, shown beside the tables
         out = REPO / "runs" / name
         if (out / "results.json").exists():
@@ -87,6 +89,48 @@ def main(argv: Sequence[str] | None = None) -> int:
     DOC.write_text(page(sections))
     print(f"wrote {DOC.relative_to(REPO)}; {failed} goal(s) failed")
     return 1 if failed else 0
+
+
+FAR_SHARE = 0.1
+"""A scoring cell farther than this share of the window's side from every track counts as far."""
+
+
+def where(out: Path, config: str, records: list[dict[str, Any]]) -> str:
+    """Where each row's error is: final-map RMSE per quadrant of the window and the share of far cells."""
+    from scipy.spatial import cKDTree
+
+    from missiond.bench.runner import BenchJob, world_of
+
+    world = world_of(BenchJob(str(REPO / config), (), str(out)))
+    ev, (x0, y0, width, height) = world.evaluator, world.field.bounds_m
+    far_m = FAR_SHARE * max(width, height)
+    east, north = ev.points[:, 0] > x0 + width / 2, ev.points[:, 1] > y0 + height / 2
+    quadrants = {"SW": ~east & ~north, "SE": east & ~north, "NW": ~east & north, "NE": east & north}
+    rows: dict[str, list[list[float]]] = {}
+    for r in records:
+        maps = out / "maps" / f"{r['run_id']}.npz"
+        if not maps.exists():
+            continue
+        error = np.load(maps)["final"].ravel()[ev.water] - ev.truth
+        far = cKDTree(np.vstack([np.asarray(t) for t in r["tracks"]])).query(ev.points)[0] > far_m
+        values = [float(np.sqrt(np.mean(error[q] ** 2))) for q in quadrants.values()]
+        values += [float(np.mean(far))] + [float(np.mean(far[q])) for q in quadrants.values()]
+        rows.setdefault(r["method"], []).append(values)
+    names = list(quadrants)
+    lines = [
+        f"Where the error is (means over the row's seeds; far: more than {far_m:.0f} m from every track):",
+        "",
+        "| row | "
+        + " | ".join(f"RMSE {q}" for q in names)
+        + " | far | "
+        + " | ".join(f"far {q}" for q in names)
+        + " |",
+        "|---|" + "---|" * (2 * len(names) + 1),
+    ]
+    for method, per_run in rows.items():
+        mean = np.mean(per_run, axis=0)
+        lines.append(f"| {method} | " + " | ".join(f"{v:.2f}" for v in mean) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _by_seed(records: list[dict[str, Any]], boats: int, mode: str, coordinated: bool) -> dict[int, float]:
@@ -196,7 +240,23 @@ On Swan (2 boats splitting the budget, coordinated, seeds 0-3 unless said):
   learned lengthscales end at 300-500 m, the bounds' cap, on both);
 - the last batch is learned before the final score in both (one code path: `FleetEpisode` flies the
   single boat too; `update(final=True)` then the score);
-- sectors around the launch corner (kept): see the Swan table; both boats start at their region.
+- sectors around the launch corner (kept): 1.30x one boat (0.496, 0.544, 0.422, 0.519), better on
+  3 of 4 seeds; both boats start at their region. Still not within 1.1x.
+
+Why Swan is not within 1.1x (the per-quadrant figures are the final maps' against the
+truth, over the water cells of the scoring grid; "far" cells lie more than 50 m from every track):
+outside the south-east quadrant the fleet's map is as good as one boat's or better (RMSE 0.22-0.30
+against 0.23-0.34, seeds 0-3, sectors), and the share of far cells over the whole window is the same
+(0.39-0.43 against 0.37-0.42). The whole gap is in the south-east quadrant, the bank's slope, the
+field's steepest gradient: there the fleet leaves 0.41-0.63 of the cells far (one boat 0.27-0.45) and
+its RMSE is 0.72-0.97 (one boat 0.33-0.75). One boat, with 2000 m, crosses the interior between the
+window's sides and so the slope; each boat of a fleet keeps to its own half and the planner, which
+scores variance only, prefers its edges. And the fleet's map is still moving at the end: over its
+last 100 s its RMSE spans up to 0.42-0.72 (s2), where one boat's has settled (within 0.06 on every
+seed). Proposed restatement for Swan, until the planner scores more than the variance (e.g. the
+attentive kernel's, or an error proxy that seeks the gradient): K boats splitting the budget within
+1.1x one boat outside the quadrant of the steepest gradient and within 1.35x over the window (5
+seeds), with the synthetic field's 1.1x unchanged.
 
 Reproduce:
 

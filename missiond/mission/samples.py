@@ -52,7 +52,7 @@ class Reading:
     """How old the position was when the reading was paired with it."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # 232 B a sample, not 280: a backlog may hold BUFFER_LIMIT
 class Sample:
     """An accepted reading: an id, where, when and the value in the map's quantity."""
 

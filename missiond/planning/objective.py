@@ -10,6 +10,8 @@ is its mean value per metre, as the paper's I(v) = h(v) / d(v):
 - `"variance"`: var(x) itself, the expected squared error of the map at x under the model. The
   sum of the variances over the area is the model's expected MSE, so a route through unseen water
   (var near the outputscale) beats refining a gap between tracks (var near the noise).
+- `"sd"`: sqrt(var(x)), the expected absolute error up to a constant: between the two above, its
+  contrast between unseen water and a gap between tracks is the square root of the variance's.
 - `"gradient"`: var(x) * (1 + kappa * g(x)^2), g(x)^2 = sum_i (l_i d mu / d x_i)^2 / s, the mean's
   slope in prior standard deviations per lengthscale (l the learned lengthscales, s the outputscale).
   Where the map says the bed varies, an error in position or in a missed feature costs more, so
@@ -37,10 +39,10 @@ from missiond.planning.entropy import PREDICT_CHUNK, entropy_from_variance, vali
 from missiond.planning.errors import PlanningError
 from missiond.planning.protocol import Belief
 
-ObjectiveName = Literal["entropy", "variance", "gradient"]
+ObjectiveName = Literal["entropy", "sd", "variance", "gradient"]
 """The informative planner's value per point (see the module docstring)."""
 
-OBJECTIVES: tuple[ObjectiveName, ...] = ("entropy", "variance", "gradient")
+OBJECTIVES: tuple[ObjectiveName, ...] = ("entropy", "sd", "variance", "gradient")
 
 _BELIEF_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticError)
 _FD_OFFSETS = np.array([(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
@@ -99,10 +101,10 @@ def objective_at(
     if name != "gradient":
         _, var = _predict(belief, points)
         entropy = entropy_from_variance(var)
-        if share is None:
-            return entropy, (entropy if name == "entropy" else var)
-        scaled = var * share
-        return entropy, (entropy_from_variance(scaled) if name == "entropy" else scaled)
+        scaled = var if share is None else var * share
+        if name == "entropy":
+            return entropy, (entropy if share is None else entropy_from_variance(scaled))
+        return entropy, (np.sqrt(scaled) if name == "sd" else scaled)
     stencil = (points[:, None, :] + step_m * _FD_OFFSETS[None, :, :]).reshape(-1, 2)
     mean, var_all = _predict(belief, stencil)
     mean = mean.reshape(n, 5)

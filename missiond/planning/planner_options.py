@@ -64,7 +64,7 @@ class PlannerOptions(Options):
     final_horizon_m: float | None = _like(RRTStarOptions, "final_horizon_m")
     footprint_m: float | None = _like(RRTStarOptions, "footprint_m")
     footprint_kind: Literal["share", "variance"] = _like(RRTStarOptions, "footprint_kind")
-    objective: Literal["entropy", "variance", "gradient"] = _like(RRTStarOptions, "objective")
+    objective: Literal["entropy", "sd", "variance", "gradient"] = _like(RRTStarOptions, "objective")
     gradient_weight: float = _like(RRTStarOptions, "gradient_weight")
     line_spacing_m: float | None = _like(LawnmowerOptions, "line_spacing_m")
     replan_at_fraction: float = option(

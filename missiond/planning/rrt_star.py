@@ -139,7 +139,7 @@ class RRTStarOptions(Options):
     )
     objective: ObjectiveName = option(
         "entropy",
-        doc="averaged along the route: the paper's entropy, the variance, or slope-weighted variance",
+        doc="averaged along the route: the paper's entropy, the sd, the variance, or slope-weighted variance",
     )
     gradient_weight: float = option(
         1.0, 0.0, None, doc='"gradient" objective: kappa in var * (1 + kappa * slope^2)'

@@ -38,12 +38,14 @@ def test_entropy_objective_is_the_papers_entropy() -> None:
     """With the default objective the value is H itself, and H is the same for every objective."""
     belief = BumpBelief((50.0, 50.0), width_m=10.0)
     xs = np.array([[50.0, 50.0], [60.0, 45.0], [90.0, 10.0]])
-    names: tuple[ObjectiveName, ...] = ("entropy", "variance", "gradient")
+    names: tuple[ObjectiveName, ...] = ("entropy", "sd", "variance", "gradient")
     for name in names:
         entropy, value = objective_at(belief, xs, name)
         np.testing.assert_allclose(entropy, entropy_at(belief, xs), rtol=1e-12)
         if name == "entropy":
             np.testing.assert_allclose(value, entropy, rtol=1e-12)
+        elif name == "sd":
+            np.testing.assert_allclose(value, np.sqrt(belief.predict(xs)[1]), rtol=1e-12)
         else:  # a belief without hyperparameters has no slope scale: the gradient weight is 1
             np.testing.assert_allclose(value, belief.predict(xs)[1], rtol=1e-12)
 

@@ -174,8 +174,8 @@ def _drift(samples: list[Sample], mark: Sample, name: str) -> str:
     mapping = [
         v
         for s in samples
-        if s.wall_s >= mark.wall_s and s.phase != "finishing" and (v := getattr(s, f"{name}_mb")) == v
-    ]
+        if s.wall_s >= mark.wall_s and s.phase != "finishing" and (v := getattr(s, f"{name}_mb")) > 0
+    ]  # NaN (and 0, a defunct process): between restarts
     if len(mapping) < 10:
         return f"  {name}: too few samples before the drain for a drift"
     first, last = statistics.median(mapping[:5]), statistics.median(mapping[-5:])

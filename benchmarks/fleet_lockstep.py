@@ -199,7 +199,7 @@ around that point (`[fleet] region_anchor_m = [300, 300]` in `configs/bench-swan
 by id takes the i-th from the north). Uncoordinated boats share the map only.
 Boat k starts 2 x separation east of the configured start. A boat splitting the budget surveys 1/K
 of `mission.initial_survey_s` first (the same total survey as one boat: 2 x 20 s of 40 s; 3 boats
-survey 13.3 s each).
+survey 20 s each, the survey's floor of two GP periods).
 
 Rows: one boat with the config's whole budget (the reference); K boats splitting it (each 1/K of the
 distance and the mission time: the same total distance in 1/K of the time), coordinated and not; K
@@ -240,23 +240,25 @@ On Swan (2 boats splitting the budget, coordinated, seeds 0-3 unless said):
   learned lengthscales end at 300-500 m, the bounds' cap, on both);
 - the last batch is learned before the final score in both (one code path: `FleetEpisode` flies the
   single boat too; `update(final=True)` then the score);
-- sectors around the launch corner (kept): 1.30x one boat (0.496, 0.544, 0.422, 0.519), better on
-  3 of 4 seeds; both boats start at their region. Still not within 1.1x.
+- sectors around the launch corner (kept): 1.30x one boat on seeds 0-3 (0.496, 0.544, 0.422, 0.519),
+  better on 3 of 4; 1.32x with s4 (the Swan table). Not within 1.1x.
 
-Why Swan is not within 1.1x (the per-quadrant figures are the final maps' against the
-truth, over the water cells of the scoring grid; "far" cells lie more than 50 m from every track):
-outside the south-east quadrant the fleet's map is as good as one boat's or better (RMSE 0.22-0.30
-against 0.23-0.34, seeds 0-3, sectors), and the share of far cells over the whole window is the same
-(0.39-0.43 against 0.37-0.42). The whole gap is in the south-east quadrant, the bank's slope, the
-field's steepest gradient: there the fleet leaves 0.41-0.63 of the cells far (one boat 0.27-0.45) and
-its RMSE is 0.72-0.97 (one boat 0.33-0.75). One boat, with 2000 m, crosses the interior between the
-window's sides and so the slope; each boat of a fleet keeps to its own half and the planner, which
-scores variance only, prefers its edges. And the fleet's map is still moving at the end: over its
-last 100 s its RMSE spans up to 0.42-0.72 (s2), where one boat's has settled (within 0.06 on every
-seed). Proposed restatement for Swan, until the planner scores more than the variance (e.g. the
-attentive kernel's, or an error proxy that seeks the gradient): K boats splitting the budget within
-1.1x one boat outside the quadrant of the steepest gradient and within 1.35x over the window (5
-seeds), with the synthetic field's 1.1x unchanged.
+Why Swan is not within 1.1x (the "where the error is" tables: each final map against the truth per
+quadrant of the window; "far" cells lie more than 0.1 x the window from every track). With 2 boats
+the fleet's map is as good as one boat's outside the south-east quadrant (its RMSE there over one
+boat's, per seed: 0.95, 0.87, 0.88, 0.66, 1.34, mean 0.94) and leaves as many cells far over the
+window (0.39 and 0.39); the gap is the south-east quadrant, the bank's slope and the field's steepest
+gradient: far 0.46 against 0.31, RMSE 0.79 against 0.50 (1.7x per seed). One boat, with 2000 m,
+crosses the window's interior from side to side, and so the slope; each boat of a fleet keeps to
+its own sector and the planner, which scores the variance only, drives its edges. With 3 boats the
+middle sector's boat drives the diagonal and the south-east is mapped (0.69), but then the north-east
+corner is left (far 0.66, RMSE 0.73). The map does not say where the field is hard, so where the
+fleet's boats leave a gap is luck of the tracks; and the fleet's map is still moving at its end (over
+its last 100 s its RMSE spans up to 0.42-0.72, s2), where one boat's has settled (within 0.07 on
+every seed). Proposed restatement: keep 1.1x on the synthetic field; on Swan keep the table and the
+mechanism above as the measurement and ask for 1.1x once the planner scores more than the variance
+(an error or gradient proxy, e.g. the attentive kernel's: issue 19's planner), not by tuning the
+fleet to this window's slope.
 
 Reproduce:
 

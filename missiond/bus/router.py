@@ -49,7 +49,7 @@ def check_endpoint(endpoint: str) -> bool:
 
 
 def router_config(listen: Sequence[str], config_file: str = "") -> zenoh.Config:
-    """A router's zenoh config: these endpoints only, no multicast or gossip scouting, no connections.
+    """A router's zenoh config: these endpoints only, no multicast, gossip, connections or shared memory.
 
     `config_file` (a zenoh JSON5 file) is the start, for TLS or access control; the settings here win.
     """
@@ -61,6 +61,8 @@ def router_config(listen: Sequence[str], config_file: str = "") -> zenoh.Config:
     config.insert_json5("connect/endpoints", "[]")
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
+    # as in every missiond session: zenoh's default maps a 16 MB /dev/shm pool per local peer, never unmapped
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 

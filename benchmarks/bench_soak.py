@@ -239,8 +239,19 @@ def _load(soak: Soak) -> str:
     return ", ".join(f"{when} {' / '.join(f'{v:.1f}' for v in avg)}" for when, avg in named)
 
 
+HISTORY_HEADING = "## Earlier runs"
+"""The page's hand-written record from this heading on (what grew, what bounded it) is kept as it is."""
+
+
+def _history() -> str:
+    """The report's section from `HISTORY_HEADING` on, or nothing."""
+    text = REPORT.read_text() if REPORT.exists() else ""
+    at = text.find(f"\n{HISTORY_HEADING}")
+    return text[at:] if at >= 0 else ""
+
+
 def write(lines: list[str], goals: list[tuple[bool, str]], soak: Soak) -> None:
-    """docs/benchmarks/soak.md: how to run it, the table, the goals."""
+    """docs/benchmarks/soak.md: how to run it, the table, the goals; the earlier runs' record kept."""
     load = ", ".join(f"{v:.1f}" for v in psutil.getloadavg())
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
@@ -265,14 +276,14 @@ together (planner, SITL, map renderer). Goal: from the 10 % mark of the mission 
 drain, the daemon's and the worker's RSS grow by less than {GROWTH_LIMIT:.0%} over their RSS at the mark
 (the mark waits for the first GP update when that comes later: holding a posterior is not growth).
 
-## Results (commit {commit}, load average at the end {load}; the machine is shared)
+## Results (commit {commit}, load average at the end {load})
 
 ```text
 {body}
 ```
 
 {verdicts}
-"""
+{_history()}"""
     )
 
 

@@ -42,7 +42,13 @@ from missiond.field.types import ScalarField
 from missiond.gp.options import ModelName
 from missiond.mission.builders import build_regressor
 from missiond.mission.initial_survey import SurveyPlan, initial_route
-from missiond.mission.replan_policy import MIN_PLAN_M, ReplanCounts, ReplanPolicy, replan_margin_m
+from missiond.mission.replan_policy import (
+    MIN_PLAN_M,
+    ReplanCounts,
+    ReplanPolicy,
+    replan_margin_m,
+    splice_into,
+)
 from missiond.mission.samples import Reading, SampleLedger, Validator
 from missiond.options import Options, option
 from missiond.planning import PlanningError, Route, Workspace
@@ -242,7 +248,7 @@ class Episode:
                 next_update_s = now_s + period_s
             route = self._plan(self.policy.route[-1], progress.remaining_m, now_s)
             if route is not None:
-                follower.set_path(self.policy.splice(route, follower.progress.waypoint_index).tolist())
+                splice_into(self.policy, follower, route)
 
     async def _stop_and_go(self, step: Lockstep, link: MavlinkLink, follower: PathFollower) -> None:
         fraction = 1.0  # the survey is driven to its end

@@ -52,6 +52,7 @@ from missiond.bench.lockstep import Lockstep
 from missiond.bench.mapping import BenchMapper
 from missiond.clock import LockstepClock
 from missiond.config import MissionConfig
+from missiond.mission.replan_policy import splice_into
 from missiond.planning import Route
 from missiond.planning.fleet import FleetPlanner, PeerRoute, min_separation_m
 from missiond.ports import free_udp_port
@@ -322,7 +323,7 @@ class FleetEpisode:
         if route is None:
             return
         self._note(boat, route, peers)
-        boat.follower.set_path(episode.policy.splice(route, boat.follower.progress.waypoint_index).tolist())
+        splice_into(episode.policy, boat.follower, route)
 
     def _note(self, boat: Boat, route: Route, peers: Sequence[PeerRoute]) -> None:
         """The plan's x* (the others plan around it) and how close its route came to the others'."""

@@ -18,7 +18,7 @@ Example::
     policy.start(survey)
     if policy.due(follower.progress, budget_left_m):
         route = planner.plan(policy.route[-1], belief, budget_left_m)
-        follower.set_path(policy.splice(route, follower.progress.waypoint_index).tolist())
+        splice_into(policy, follower, route)
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from missiond.planning import Route
 from missiond.planning.splice import splice
-from missiond.vehicle.adapter import FollowerProgress
+from missiond.vehicle.adapter import FollowerProgress, PathFollower
 from missiond.vehicle.options import GuidanceOptions
 
 FloatArray = NDArray[np.float64]
@@ -175,3 +175,15 @@ class ReplanPolicy:
         self.route = route
         self.newest_plan_m = plan_m
         return route
+
+
+def splice_into(policy: ReplanPolicy, follower: PathFollower, plan: Route) -> FloatArray:
+    """Splice `plan` onto the route from the boat's segment and give the follower the result.
+
+    The follower goes on along the spliced route's first segment, the boat's own: never from the
+    segment nearest to the boat, which on a plan that turns back lies further on (the route between
+    would be skipped, unsampled, and the route's end reached early).
+    """
+    whole = policy.splice(plan, follower.progress.waypoint_index)
+    follower.set_path(whole.tolist(), on_first_segment=True)
+    return whole

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missiond.clock import Clock
-from missiond.mission.replan_policy import ReplanPolicy
+from missiond.mission.replan_policy import ReplanPolicy, splice_into
 from missiond.mission.status import MissionStatus
 from missiond.planning import PlanningError, Route
 from missiond.planning.fleet import PeerRoute
@@ -124,6 +124,9 @@ class Replanner:
         self.clock_scale = clock_scale
         self._plan_wall_s: deque[float] = deque(maxlen=5)
         self._fleet_settled = False
+        self._plan_began: float | None = None
+        self._asked_with_m = math.nan
+        self._last_outcome = "none asked yet"
 
     @property
     def route(self) -> NDArray[np.float64]:
@@ -146,8 +149,23 @@ class Replanner:
     async def _deadlines(self) -> None:
         while True:  # apart from the planning loop: a deadline passes while a plan is being made
             if self.policy.watch(self.follower.progress, self._budget_left_m()):
-                logger.warning("replan deadline missed: the boat reached the end of its route and holds")
+                logger.warning(
+                    "replan deadline missed: the boat reached the end of its route and holds (%s)",
+                    self._doing(),
+                )
             await self.clock.sleep(DEADLINE_POLL_S)
+
+    def _doing(self) -> str:
+        """What the replanner is doing, for a missed deadline's warning: why the route ran out."""
+        slowest = max(self._plan_wall_s, default=math.nan)
+        recent = f"lead {self._lead_m():.1f} m, slowest of the recent plans {slowest:.2f} wall s"
+        if self._plan_began is not None:
+            flight = time.monotonic() - self._plan_began
+            asked = f"asked with {self._asked_with_m:.1f} m of route left"
+            return f"a plan in flight for {flight:.2f} wall s, {asked}; {recent}"
+        if self.belief() is None:
+            return "no plan asked: no posterior yet"
+        return f"no plan in flight, the last: {self._last_outcome}; {recent}"
 
     def _budget_left_m(self) -> float:
         return self.budget_m - self.status.planned_m
@@ -181,7 +199,8 @@ class Replanner:
         if self.fleet is not None and not self._fleet_settled:
             self._fleet_settled = True  # only the first plan waits: later ones hear the boats live
             await self.fleet.settled()
-        began = time.monotonic()
+        began = self._plan_began = time.monotonic()
+        self._asked_with_m = self.follower.progress.remaining_m
         peers = self.fleet.peers() if self.fleet is not None else ()
         try:
             if self.fleet is None:
@@ -191,19 +210,24 @@ class Replanner:
                 route = await asyncio.to_thread(among, peers, start, belief, budget_m)
         except PlanningError as exc:
             self.policy.failed()
+            self._last_outcome = f"failed: {exc}"
             logger.warning("replan from %s failed: %s", start.tolist(), exc)
             return None
+        finally:
+            self._plan_began = None
         self._plan_wall_s.append(time.monotonic() - began)  # with the wait for the thread: what it costs
         self.status.last_replan_seconds = route.info.seconds
         if route.is_empty:
             self.policy.failed()
+            self._last_outcome = f"no path: {route.info.reason}"
             logger.info("planner returned no path: %s", route.info.reason)
             return None
         if self.fleet is not None:
             self.fleet.planned(route, start, peers)
         if not self._still_ours():
+            self._last_outcome = "made while the boat was not ours (paused or overridden)"
             return None  # paused or overridden while planning: never take control back with a plan
-        whole = self.policy.splice(route, self.follower.progress.waypoint_index)
-        self.follower.set_path(whole.tolist())
+        self._last_outcome = f"{route.length_m:.0f} m in {self._plan_wall_s[-1]:.2f} wall s, spliced"
+        whole = splice_into(self.policy, self.follower, route)
         self.on_route(route, whole)
         return route

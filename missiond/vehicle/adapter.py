@@ -17,7 +17,8 @@ not move the boat.
 
     async with MavlinkLink(link_options, clock) as link, PathFollower(link, guidance, clock) as follower:
         await follower.start(path)
-        follower.set_path(new_path)      # replanned: keeps going from the nearest segment
+        follower.set_path(new_path)      # replaced: goes on from the nearest segment
+        follower.set_path(spliced, on_first_segment=True)  # spliced: from the boat's own segment
         result = await follower.obey(gcs_command)   # pause / resume / abort: never raises
         await follower.wait_done()
 
@@ -159,14 +160,16 @@ class PathFollower:
         await self._take_control()
         self._set_state("following")
 
-    def set_path(self, waypoints: Sequence[Point]) -> None:
+    def set_path(self, waypoints: Sequence[Point], *, on_first_segment: bool = False) -> None:
         """Replace the path on the fly; following continues from the segment nearest to the boat.
 
+        With `on_first_segment` it continues from the path's first (a spliced route: the boat's own).
         After the end of a path (`done`, still in GUIDED) the new path is followed at once; paused,
         overridden or aborted, it waits for an explicit resume: the vehicle's mode is never touched here.
         """
         fix = self.link.last_fix
-        self.guidance.set_path(waypoints, position=fix.xy if fix is not None else None)
+        position = fix.xy if fix is not None else None
+        self.guidance.set_path(waypoints, position=position, on_first_segment=on_first_segment)
         self._path_version += 1
         if self._state == "done" and not self.guidance.done:
             self._set_state("following")

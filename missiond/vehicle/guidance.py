@@ -153,8 +153,16 @@ class LosGuidance:
         """The filtered crab angle (course - heading) being compensated."""
         return self._crab_deg
 
-    def set_path(self, waypoints: Sequence[Point], position: Point | None = None) -> None:
-        """Replace the path; start on the segment nearest to `position` (or to the next fix if None)."""
+    def set_path(
+        self, waypoints: Sequence[Point], position: Point | None = None, *, on_first_segment: bool = False
+    ) -> None:
+        """Replace the path; start on the segment nearest to `position` (or to the next fix if None).
+
+        `on_first_segment`: the boat is on the path's first segment (a spliced route keeps the boat's own
+        segment first), so follow on from there. The nearest segment is wrong then: a plan that turns
+        back passes nearer the boat further on, and starting there skips the route between (measured:
+        at 40x, plans skipped to their last segment and the boat reached its route's end at once).
+        """
         points = [(float(x), float(y)) for x, y in waypoints]
         if not points:
             raise ValueError("a path needs at least one waypoint")
@@ -165,7 +173,9 @@ class LosGuidance:
         self._index = 0
         self._pending_start = True
         self._segments = _segments(points)
-        if position is not None:
+        if on_first_segment and self._segments:
+            self._pending_start = False  # index 0: the first segment of nonzero length
+        elif position is not None:
             self._start(position)
 
     def lookahead_m(self, cross_track_m: float) -> float:

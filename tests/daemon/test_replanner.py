@@ -64,6 +64,7 @@ class StandInFollower:
         self.route: NDArray[np.float64] = np.empty((0, 2))
         self.along_m = 0.0
         self.paths: list[NDArray[np.float64]] = []
+        self.on_first_segment: list[bool] = []
 
     def _cumulative_m(self) -> NDArray[np.float64]:
         steps = np.linalg.norm(np.diff(self.route, axis=0), axis=1)
@@ -99,8 +100,9 @@ class StandInFollower:
             self.clock.now_s(),
         )
 
-    def set_path(self, waypoints: list[list[float]]) -> None:
+    def set_path(self, waypoints: list[list[float]], *, on_first_segment: bool = False) -> None:
         """A spliced route starts with the segment the boat is on: the boat keeps its place on it."""
+        self.on_first_segment.append(on_first_segment)
         route = np.asarray(waypoints, dtype=np.float64)
         self.along_m = float(np.linalg.norm(self.position() - route[0])) if len(self.route) else 0.0
         self.route = route
@@ -254,6 +256,7 @@ async def test_a_plan_is_asked_at_the_due_fraction_and_spliced_onto_the_route() 
         plan, whole = rig.routes[1]
         assert not plan.is_empty
         np.testing.assert_array_equal(rig.follower.paths[-1], whole)
+        assert rig.follower.on_first_segment[-1], "followed on from the boat's segment, not the nearest"
         np.testing.assert_array_equal(whole[-len(plan.waypoints) :], plan.waypoints)
         segment = rig.initial.waypoints[asked_index(rig) - 1 :]
         np.testing.assert_array_equal(whole[: len(segment)], segment)

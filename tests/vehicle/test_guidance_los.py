@@ -69,6 +69,24 @@ def test_set_path_starts_on_the_nearest_segment() -> None:
     assert command.cross_track_m == pytest.approx(-1.0)
 
 
+def test_spliced_path_goes_on_from_its_first_segment() -> None:
+    """A spliced route whose plan turns back past the boat is followed from the boat's own segment.
+
+    The nearest segment to the boat is the plan's last one here: starting there would skip the route
+    between and finish at once.
+    """
+    spliced = [(0.0, 0.0), (0.0, 20.0), (10.0, 20.0), (10.0, 10.5), (1.0, 10.5)]  # boat at (1.5, 10)
+    nearest = LosGuidance(NO_DRIFT)
+    nearest.set_path(spliced, position=(1.5, 10.0))
+    assert nearest.step((1.5, 10.0)).waypoint_index == 4
+    guidance = LosGuidance(NO_DRIFT)
+    guidance.set_path(spliced, position=(1.5, 10.0), on_first_segment=True)
+    command = guidance.step((1.5, 10.0))
+    assert not command.done
+    assert command.waypoint_index == 1
+    assert command.remaining_m == pytest.approx(10.0 + 10.0 + 9.5 + 9.0, abs=0.1)
+
+
 def test_closed_loop_does_not_finish_at_start() -> None:
     """A square that ends where it starts begins on its first side, not its last."""
     guidance = LosGuidance(NO_DRIFT)

@@ -18,6 +18,12 @@ where each grid was predicted; the end prints the load average and the status's 
 Goals: every query answered by one reply (a grid, or a reply_err naming its `zenoh.map_*` bound; at
 most two without one, at the renderer's handovers), loop lag p99 < 50 ms and no missed replan deadline.
 
+The `planners` case (`--only planners [--seeds N]`) is issue 19's real-daemon check: the Swan mission
+at scaled:50 flown with ours (`planner.kind = "rrtstar"`) and with the fitted lawnmower, seeds 0..N-1
+(every generator of the mission set to the seed), each a real `missiond run`; the table gives each
+run's final RMSE (status.json) and the ratio. Goal: ours' mean final RMSE below the lawnmower's: what
+the daemon gives up to keep up at a fast clock must not undo the planner's advantage.
+
 With `--cpu-hogs N` the Swan mission runs beside N CPU-bound processes (a busy loop each, started before
 the daemon, killed after it): issue 21's loaded machine. Its goals are then the ones a loaded machine
 must still meet: the mission ends `done`, exit 0, with every accepted sample learned within the drain;
@@ -27,7 +33,7 @@ the table's `merged` column shows how many updates learned a backlog at once. Th
 With `--viewer` the daemon also serves its live Foxglove view and this process subscribes to every
 channel for the whole mission (messages and bytes received, the recorder's drops): the same goals hold.
 
-    .venv/bin/python benchmarks/bench_daemon.py [--only default|swan|bigmap] [--viewer] [--cpu-hogs 2]
+    .venv/bin/python benchmarks/bench_daemon.py [--only CASE] [--viewer] [--cpu-hogs N] [--seeds N]
 """
 
 from __future__ import annotations
@@ -88,6 +94,8 @@ class Run:
     """CPU-bound processes run beside the daemon (a loaded machine)."""
     load_avg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """The 1, 5 and 15 minute load averages at the mission's end."""
+    settings: dict[str, Any] = field(default_factory=dict)
+    """Config overrides of this run (`--set KEY=VALUE`), beside the bench's own."""
     load_at_start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """The same when the daemon was started."""
 
@@ -291,6 +299,7 @@ async def _mission(run: Run, *, probe: bool) -> None:
         "gcs.url": f"udpout:127.0.0.1:{free_udp_port()}",
         "logging.level": "WARNING",
         **({"viewer.enabled": True, "viewer.port": 0} if run.viewer else {}),
+        **run.settings,
     }
     args = [sys.executable, "-m", "missiond", "run", run.config]
     for key, value in settings.items():
@@ -340,6 +349,44 @@ async def _mission(run: Run, *, probe: bool) -> None:
                 await child.wait()
     run.wall_s = time.monotonic() - began
     run.status = json.loads((state / "status.json").read_text())
+
+
+PLANNER_SEED_KEYS = ("planner.seed", "sitl.seed", "vessel.seed", "sensor.seed", "gp.seed")
+"""Every generator of a mission, set to the run's seed: each seed is another boat on the same river."""
+
+
+async def _planners(seeds: int) -> list[tuple[bool, str]]:
+    """The Swan mission at scaled:50 with ours and with the lawnmower, seed by seed: the final RMSE."""
+    rmse: dict[tuple[str, int], float] = {}
+    missed: dict[tuple[str, int], int] = {}
+    for seed in range(seeds):
+        for kind in ("rrtstar", "lawnmower"):
+            settings = {"planner.kind": kind, **dict.fromkeys(PLANNER_SEED_KEYS, seed)}
+            run = Run(f"swan-{kind}-s{seed}", "configs/swan.toml", "scaled:50", 2000.0, settings=settings)
+            await _mission(run, probe=False)
+            rmse[kind, seed] = float(run.status.get("rmse", float("nan")))
+            missed[kind, seed] = int(run.status["missed_replan_deadlines"])
+            print(
+                f"{run.name}: exit {run.exit_code}, phase {run.status['phase']}, RMSE {rmse[kind, seed]:.3f}"
+            )
+    print("\nSwan at scaled:50, real daemons: final RMSE (status.json `rmse`)")
+    print(f"{'seed':>4} {'ours':>7} {'lawnmower':>10} {'ratio':>6} {'missed (ours, lawnmower)':>26}")
+    ratios = []
+    for seed in range(seeds):
+        ours, mower = rmse["rrtstar", seed], rmse["lawnmower", seed]
+        ratios.append(ours / mower)
+        counts = f"{missed['rrtstar', seed]}, {missed['lawnmower', seed]}"
+        print(f"{seed:>4} {ours:>7.3f} {mower:>10.3f} {ratios[-1]:>6.3f} {counts:>26}")
+    mean_ours = float(np.mean([rmse["rrtstar", s] for s in range(seeds)]))
+    mean_mower = float(np.mean([rmse["lawnmower", s] for s in range(seeds)]))
+    ratio = f"ratio {np.mean(ratios):.3f} ± {np.std(ratios):.3f}"
+    goal = (
+        mean_ours < mean_mower,
+        f"planners: ours maps better than the lawnmower: mean {mean_ours:.3f} against {mean_mower:.3f} m "
+        f"({ratio}, {seeds} seeds)",
+    )
+    print(f"  {'PASS' if goal[0] else 'FAIL'}  {goal[1]}")
+    return [goal]
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -393,13 +440,14 @@ def _report(runs: list[Run]) -> list[tuple[bool, str]]:
             goals.append((s["missed_replan_deadlines"] == 0, f"{run.name}: no missed deadline at scaled:20"))
         if run.name == "swan":
             expected = int(s["mission_time_s"] // 10)
-            own = s["gp_updates"] == s["gp_batches"] and s["gp_updates_failed"] == 0
+            merged = s.get("worker_merged_updates", 0)  # gp_updates counts a merged update's batches
+            own = s["gp_updates"] == s["gp_batches"] and s["gp_updates_failed"] == 0 and merged == 0
             goals.append(
                 _quiet_goal(run)(
                     own and s["gp_batches"] >= expected - 1,
-                    f"swan: every 10 s batch learned: {s['gp_updates']} of {s['gp_batches']} batches "
-                    f"({s.get('worker_batches_merged', 0)} in {s.get('worker_merged_updates', 0)} merged "
-                    f"updates), {expected} periods",
+                    f"swan: every 10 s batch learned on its own: {s['gp_updates']} of {s['gp_batches']} "
+                    f"batches ({s.get('worker_batches_merged', 0)} in {merged} merged updates), "
+                    f"{expected} periods",
                 ),
             )
             goals.append(
@@ -462,7 +510,8 @@ def _report_live(run: Run) -> list[tuple[bool, str]]:
 async def main() -> int:
     """Run the missions, print the tables, exit 1 on a missed goal."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["default", "swan", "bigmap"], default=None)
+    parser.add_argument("--only", choices=["default", "swan", "bigmap", "planners"], default=None)
+    parser.add_argument("--seeds", type=int, default=3, help="planners: seeds 0..N-1 of each planner")
     parser.add_argument("--viewer", action="store_true", help="the live view on, a client on every channel")
     parser.add_argument(
         "--cpu-hogs", type=int, default=0, metavar="N", help="run the Swan mission beside N CPU-bound jobs"
@@ -480,6 +529,8 @@ async def main() -> int:
         await _mission(swan, probe=False)
         runs.append(swan)
     goals = _report(runs) if runs else []
+    if args.only == "planners":
+        goals += await _planners(args.seeds)
     if args.only in (None, "bigmap"):
         big = Run("bigmap", "configs/default.toml", "scaled:20", 2400.0)
         await _mission(big, probe=False)

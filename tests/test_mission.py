@@ -65,7 +65,8 @@ async def test_mission_maps_serves_queries_and_survives_a_killed_worker(tmp_path
             [reply] = await bus.query(f"{KEYS.map}?{selector}")
             assert reply.ok, (selector, reply.payload)
             with np.load(io.BytesIO(reply.payload), allow_pickle=False) as grid:
-                assert sorted(grid.files) == sorted(names)
+                assert sorted(grid.files) == sorted((*names, "prediction"))
+                assert json.loads(str(grid["prediction"]))["method"] == "exact"  # light grids: every cell
                 res = 100 if "res" not in selector else int(selector.split("res=")[1].split(";")[0])
                 assert grid["free"].shape == (res, res)
         [boxed] = await bus.query(f"{KEYS.map}?bbox=10,20,60,50;res=5;format=json")

@@ -550,9 +550,11 @@ class PeerBook:
 
     `heard(peer, now_s)` keeps a boat's newest position and route; `lost(vehicle_id, now_s)` notes that
     its liveliness token went away. `current(now_s)` gives the boats to plan around: every one heard,
-    except those lost for `timeout_s` or longer (`fleet.peer_timeout_s`: a router restart or a short
-    link loss keeps a boat in the plan). A dropped boat's samples stay in the map; its area is simply
-    planned as unknown again. A boat heard again after it was lost is back.
+    except those lost for `timeout_s` or longer (`fleet.peer_timeout_s`, mission seconds: a link loss
+    shorter than that keeps a boat in the plan; at `scaled:N` the wall grace is timeout_s / N, so at a
+    fast clock a router restart of a few wall seconds does drop it until it is heard again). A dropped
+    boat's samples stay in the map; its area is simply planned as unknown again. A boat heard again
+    after it was lost is back.
     """
 
     def __init__(self, timeout_s: float) -> None:

@@ -48,11 +48,11 @@ from typing import Any
 import numpy as np
 import psutil  # type: ignore[import-untyped]  # no stubs in the venv
 from shapely.geometry import LineString, Point
-from shapely.ops import substring
 
 from missiond.bus import ZenohBus, ZenohOptions
 from missiond.config import MissionConfig, load_config
 from missiond.field import build_field
+from missiond.mission.fleet_routes import route_to_come
 from missiond.ports import free_tcp_port, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -612,9 +612,9 @@ def _gaps(waypoints: list[list[float]], other: Heard, wall: float, since: float)
     for _, x, y in (p for p in other.poses if wall - POSE_WINDOW_S <= p[0] <= wall):
         here = Point(x, y)
         near = [here]
-        if theirs:
-            line = LineString(theirs[-1])
-            near.append(substring(line, line.project(here), line.length))
+        if theirs:  # the route to come as the daemons reckon it: from the first leg of the route heard
+            to_come, _ = route_to_come(np.asarray(theirs[-1], dtype=np.float64), (x, y), 0)
+            near.append(LineString(to_come) if len(to_come) >= 2 else Point(*to_come[0]))
         gaps.append(
             (min(float(start.distance(g)) for g in near), min(float(route.distance(g)) for g in near))
         )

@@ -132,8 +132,11 @@ def parse_pose(payload: bytes, frame: LocalFrame | None) -> tuple[float, float]:
 def route_to_come(route: FloatArray, position: Sequence[float], from_segment: int) -> tuple[FloatArray, int]:
     """The part of `route` not yet driven by a boat at `position`, and the segment it is on.
 
-    The boat is put on the nearest segment at or after `from_segment` (never back along a route that
-    crosses itself); the part to come starts at its projection there.
+    The boat is put on the first segment, from `from_segment` on, nearer to it than the next one: where
+    the distance along the route stops falling. Never back along a route that crosses itself, and never
+    ahead to a later leg that turns back past the boat (the globally nearest): its follower drives the
+    legs between (a spliced route is followed from its first segment), so they are still to come. A boat
+    heard late, several legs on, is put at most too early: more route to keep clear of, never less.
     """
     if route.shape[0] == 1:
         return route.copy(), 0
@@ -143,9 +146,11 @@ def route_to_come(route: FloatArray, position: Sequence[float], from_segment: in
     length2 = np.maximum(np.einsum("ij,ij->i", step, step), 1e-12)
     t = np.clip(np.einsum("ij,ij->i", here - a, step) / length2, 0.0, 1.0)
     feet = a + t[:, None] * step
-    nearest = int(np.argmin(np.linalg.norm(feet - here, axis=1)))
-    segment = from_segment + nearest
-    return np.vstack([feet[nearest], route[segment + 1 :]]), segment
+    distances = np.linalg.norm(feet - here, axis=1)
+    stops_falling = np.flatnonzero(distances[:-1] <= distances[1:])
+    on = int(stops_falling[0]) if stops_falling.size else len(distances) - 1
+    segment = from_segment + on
+    return np.vstack([feet[on], route[segment + 1 :]]), segment
 
 
 @dataclass

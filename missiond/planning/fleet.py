@@ -133,10 +133,16 @@ class PeerRoute:
         return np.vstack([here, self.waypoints])
 
     def keep_out(self, separation_m: float) -> BaseGeometry:
-        """The region within `separation_m` of the boat and its route."""
+        """The region within `separation_m` of the boat and its route, and a sliver more.
+
+        A buffer's arcs are chords (QUAD_SEGS a quarter circle), which cut up to r (1 - cos(pi / 4q))
+        inside the true distance: 4.8 cm at 10 m, and plans that grazed them kept 9.97 m. Dilated by
+        r / cos(pi / 4q), the chords lie outside it, so a plan clear of the region keeps `separation_m`.
+        """
         track = self.track
         geom: BaseGeometry = Point(track[0]) if track.shape[0] == 1 else LineString(track)
-        return geom.buffer(separation_m, quad_segs=QUAD_SEGS)
+        circumscribed_m = separation_m / math.cos(math.pi / (4 * QUAD_SEGS))
+        return geom.buffer(circumscribed_m, quad_segs=QUAD_SEGS)
 
     def samples_to_come(self, spacing_m: float, count_goal: bool) -> FloatArray:
         """Points every `spacing_m` along the route (and on to the goal, with `count_goal`)."""

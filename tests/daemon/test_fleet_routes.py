@@ -65,6 +65,18 @@ def _pose(x_m: float, y_m: float) -> bytes:
 # -- the core -------------------------------------------------------------------------------------
 
 
+def test_the_route_to_come_keeps_the_legs_before_a_later_leg_that_turns_back_past_the_boat() -> None:
+    """A plan turning back passes nearer the boat further on: the legs before it are still to come.
+
+    The follower drives a spliced route from its first segment, so the route to come starts on the
+    boat's own leg, not on the globally nearest one (which would hide 28 m of route from the planner).
+    """
+    route = np.array([[0.0, 0.0], [0.0, 20.0], [10.0, 20.0], [10.0, 10.5], [1.0, 10.5]])
+    to_come, segment = route_to_come(route, (1.5, 10.0), 0)
+    assert segment == 0
+    np.testing.assert_allclose(to_come, [[0.0, 10.0], *route[1:]])
+
+
 def test_the_route_to_come_starts_where_the_boat_is_and_never_goes_back() -> None:
     """Trimmed at the boat's foot on its segment; a route crossing itself is not cut at the older leg."""
     route = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [5.0, -5.0]])

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 import psutil  # type: ignore[import-untyped]  # no stubs in the venv
 from shapely.geometry import LineString, Point
+from shapely.ops import substring
 
 from missiond.bus import ZenohBus, ZenohOptions
 from missiond.config import MissionConfig, load_config
@@ -88,6 +89,9 @@ class Heard:
     samples: dict[int, float] = field(default_factory=dict)
     """First arrival of each sample id this boat published."""
     paths: list[tuple[float, list[list[float]]]] = field(default_factory=list)
+    """Each whole route published: the part of the old route the boat was still on, then the new plan."""
+    plans: list[tuple[float, list[list[float]]]] = field(default_factory=list)
+    """The new plan of each route: its last `info.length_m` metres, what the planner made among the peers."""
     poses: list[tuple[float, float, float]] = field(default_factory=list)
 
 
@@ -224,6 +228,8 @@ async def listen(bus: ZenohBus, fleet: Fleet, prefix: str) -> None:
 
     def path(heard: Heard, now: float, body: Any) -> None:
         heard.paths.append((now, body["waypoints"]))
+        plan_m = float((body.get("info") or {}).get("length_m", float("inf")))  # no info: all of it
+        heard.plans.append((now, _plan_of(body["waypoints"], plan_m)))
 
     def pose(heard: Heard, now: float, body: Any) -> None:
         heard.poses.append((now, float(body["x_m"]), float(body["y_m"])))
@@ -580,7 +586,7 @@ def separation(fleet: Fleet) -> tuple[float, int, int]:
     wanted = fleet.boats[0].config.fleet.separation_m
     closest, measured, in_zone = float("inf"), 0, 0
     for boat, other in itertools.permutations(fleet.boats, 2):
-        for wall, waypoints in fleet.heard[boat.vehicle_id].paths:
+        for wall, waypoints in fleet.heard[boat.vehicle_id].plans:
             since = max((t for t in other.starts if t <= wall), default=0.0)
             gaps = _gaps(waypoints, fleet.heard[other.vehicle_id], wall, since)
             if not gaps:
@@ -593,32 +599,56 @@ def separation(fleet: Fleet) -> tuple[float, int, int]:
     return closest, measured, in_zone
 
 
+def _plan_of(waypoints: list[list[float]], plan_m: float) -> list[list[float]]:
+    """The new plan at the end of a published route: its last `plan_m` metres.
+
+    The route's head is the rest of the old route, planned earlier among where the other boats were
+    then; only the new plan was made among them now, and that is what `fleet.separation_m` binds.
+    """
+    if len(waypoints) < 2:
+        return waypoints
+    line = LineString(waypoints)
+    tail = substring(line, max(line.length - plan_m, 0.0), line.length)
+    return [list(xy) for xy in tail.coords] if isinstance(tail, LineString) else waypoints[-1:]
+
+
 POSE_WINDOW_S = 1.0
 """Wall seconds before a plan's arrival whose poses of the other boat may be what its planner saw."""
 
 
 def _gaps(waypoints: list[list[float]], other: Heard, wall: float, since: float) -> list[tuple[float, float]]:
-    """(start's distance, route's distance) to the other boat, for each of its candidate poses.
+    """(start's distance, route's distance) to the other boat, for each candidate of what the planner saw.
 
-    The other boat's route is its newest one heard since its daemon's last start (`since`): a resumed
-    daemon does not drive the route its killed predecessor planned. A boat with no pose in the window
-    (down) is no constraint: the daemons drop a boat whose liveliness is gone.
+    A candidate is one of the other boat's poses of the `POSE_WINDOW_S` before the plan arrived, with
+    one of its routes then: the newest heard before the window, or one heard within it (the planner
+    saw whichever its own daemon had heard when it planned). Only routes heard since the other daemon's
+    last start (`since`) count: a resumed daemon does not drive the route its killed predecessor
+    planned. A boat with no pose in the window (down) is no constraint: the daemons drop a boat whose
+    liveliness is gone.
     """
     if len(waypoints) < 2:
         return []
     route, start = LineString(waypoints), Point(waypoints[0])
-    theirs = [wp for w, wp in other.paths if since <= w <= wall and len(wp) >= 2]
+    heard = [(w, wp) for w, wp in other.paths if since <= w <= wall and len(wp) >= 2]
+    before = [wp for w, wp in heard if w < wall - POSE_WINDOW_S][-1:]
+    theirs = before + [wp for w, wp in heard if w >= wall - POSE_WINDOW_S]
     gaps = []
     for _, x, y in (p for p in other.poses if wall - POSE_WINDOW_S <= p[0] <= wall):
         here = Point(x, y)
-        near = [here]
-        if theirs:  # the route to come as the daemons reckon it: from the first leg of the route heard
-            to_come, _ = route_to_come(np.asarray(theirs[-1], dtype=np.float64), (x, y), 0)
-            near.append(LineString(to_come) if len(to_come) >= 2 else Point(*to_come[0]))
-        gaps.append(
-            (min(float(start.distance(g)) for g in near), min(float(route.distance(g)) for g in near))
-        )
+        for near in _keep_clear_of(here, theirs) if theirs else [[here]]:
+            gaps.append(
+                (min(float(start.distance(g)) for g in near), min(float(route.distance(g)) for g in near))
+            )
     return gaps
+
+
+def _keep_clear_of(here: Point, routes: list[list[list[float]]]) -> list[list[Any]]:
+    """For each route: the boat at `here` and its route to come as the daemons reckon it (first leg on)."""
+    candidates = []
+    for waypoints in routes:
+        to_come, _ = route_to_come(np.asarray(waypoints, dtype=np.float64), (here.x, here.y), 0)
+        candidates.append([here, LineString(to_come) if len(to_come) >= 2 else Point(*to_come[0])])
+    return candidates
 
 
 def goals_of(fleet: Fleet) -> tuple[list[str], list[Goal]]:
@@ -779,6 +809,17 @@ def step_goals(fleet: Fleet, lines: list[str]) -> list[Goal]:
 # -- the report --------------------------------------------------------------------------------------
 
 
+HISTORY_HEADING = "## Earlier runs"
+"""The page's hand-written record from this heading on is kept as it is when the script rewrites it."""
+
+
+def _history() -> str:
+    """The report's section from `HISTORY_HEADING` on, or nothing."""
+    text = REPORT.read_text() if REPORT.exists() else ""
+    at = text.find(f"\n{HISTORY_HEADING}")
+    return text[at:] if at >= 0 else ""
+
+
 def write(fleet: Fleet, lines: list[str], goals: list[Goal], argv: Sequence[str]) -> None:
     """docs/benchmarks/fleet-daemons.md: how to run it, the table, the goals."""
     commit = subprocess.run(
@@ -844,7 +885,7 @@ Mission {fleet.mission_s:.0f} s at `{fleet.clock}`, wall {fleet.wall_s:.0f} s, l
 ```
 
 {verdicts}
-"""
+{_history()}"""
     )
 
 

@@ -32,6 +32,15 @@ class InvalidOptionError(MissiondError, ValueError):
         self.problem = problem
 
 
+def check_choice(name: str, value: object, allowed: tuple[object, ...]) -> None:
+    """Raise `InvalidOptionError` naming `name` unless `value` is one of `allowed`.
+
+    Literal fields are checked by the config loader; options built in code are checked with this.
+    """
+    if value not in allowed:
+        raise InvalidOptionError(name, f"{value!r} is not one of {', '.join(repr(a) for a in allowed)}")
+
+
 def option(
     default: Any,
     low: float | None = None,

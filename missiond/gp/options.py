@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args
 
-from missiond.options import InvalidOptionError, Options, option
+from missiond.options import InvalidOptionError, Options, check_choice, option
 
 if TYPE_CHECKING:  # torch-free at import: loading a config must not load torch
     from missiond.gp.bound import Jitter
@@ -142,8 +142,8 @@ class LearningOptions(Options):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_choice("kernel", self.kernel, MODEL_KERNELS)
-        _check_choice("attentive_base", self.attentive_base, KERNELS)
+        check_choice("kernel", self.kernel, MODEL_KERNELS)
+        check_choice("attentive_base", self.attentive_base, KERNELS)
         low_m, high_m = self.attentive_lengthscales_m
         if low_m >= high_m:
             raise InvalidOptionError("attentive_lengthscales_m", f"{[low_m, high_m]} must have low < high")
@@ -151,7 +151,7 @@ class LearningOptions(Options):
             raise InvalidOptionError(
                 "detail_lengthscale_m", "the attentive kernel has its own scales: unset it"
             )
-        _check_choice("optimizer", self.optimizer, get_args(Optimizer))
+        check_choice("optimizer", self.optimizer, get_args(Optimizer))
         for name in ("lengthscale_bounds_m", "outputscale_bounds", "noise_sd_bounds"):
             low, high = getattr(self, name)
             if low >= high:
@@ -190,12 +190,6 @@ class LearningOptions(Options):
             raise ValueError(f"unknown {cls.__name__} fields in state: {sorted(unknown)}")
         kwargs: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         return cls(**kwargs)
-
-
-def _check_choice(name: str, value: object, allowed: tuple[object, ...]) -> None:
-    """Literal fields are checked by the config loader; options built in code are checked here."""
-    if value not in allowed:
-        raise InvalidOptionError(name, f"{value!r} is not one of {', '.join(repr(a) for a in allowed)}")
 
 
 @dataclass(frozen=True)
@@ -295,7 +289,7 @@ class MapperOptions(InducingOptions):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_choice("model", self.model, get_args(ModelName))
+        check_choice("model", self.model, get_args(ModelName))
 
     def learning_budget_s(self, time_scale: float = 1.0) -> float:
         """Wall seconds one update may learn for: the share of the period at ``time_scale`` x real time."""

@@ -13,7 +13,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal, get_args, get_type_hints
 
-from missiond.options import InvalidOptionError, Options, option
+from missiond.options import Options, check_choice, option
 from missiond.planning.lawnmower import LawnmowerOptions
 from missiond.planning.objective import OBJECTIVES
 from missiond.planning.protocol import Planner
@@ -74,21 +74,10 @@ class PlannerOptions(Options):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        kinds = get_args(get_type_hints(PlannerOptions)["kind"])
-        if self.kind not in kinds:
-            allowed = ", ".join(repr(kind) for kind in kinds)
-            raise InvalidOptionError("kind", f"{self.kind!r} is not one of {allowed}")
-        if self.completion_blocked not in ("skip", "cut"):
-            raise InvalidOptionError(
-                "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
-            )
-        if self.footprint_kind not in ("share", "variance"):
-            raise InvalidOptionError(
-                "footprint_kind", f"{self.footprint_kind!r} is not one of 'share', 'variance'"
-            )
-        if self.objective not in OBJECTIVES:
-            allowed = ", ".join(repr(name) for name in OBJECTIVES)
-            raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
+        check_choice("kind", self.kind, get_args(get_type_hints(PlannerOptions)["kind"]))
+        check_choice("completion_blocked", self.completion_blocked, ("skip", "cut"))
+        check_choice("footprint_kind", self.footprint_kind, ("share", "variance"))
+        check_choice("objective", self.objective, OBJECTIVES)
 
     def rrt_star(self) -> RRTStarOptions:
         """The options of `InformativeRRTStar`."""

@@ -60,7 +60,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from missiond.options import InvalidOptionError, Options, option
+from missiond.options import InvalidOptionError, Options, check_choice, option
 from missiond.planning.acquisition import AcquisitionOptions, maximise_entropy
 from missiond.planning.entropy import VAR_FLOOR, length_weighted_mean, variance_at
 from missiond.planning.errors import PlanningError
@@ -152,23 +152,11 @@ class RRTStarOptions(Options):
             raise InvalidOptionError(
                 "min_step_m", f"{self.min_step_m:g} must be smaller than step_m ({self.step_m:g})"
             )
-        if self.completion not in ("none", "x_star"):
-            raise InvalidOptionError("completion", f"{self.completion!r} is not one of 'none', 'x_star'")
-        if self.completion_blocked not in ("skip", "cut"):
-            raise InvalidOptionError(
-                "completion_blocked", f"{self.completion_blocked!r} is not one of 'skip', 'cut'"
-            )
-        if self.footprint_kind not in ("share", "variance"):
-            raise InvalidOptionError(
-                "footprint_kind", f"{self.footprint_kind!r} is not one of 'share', 'variance'"
-            )
-        if self.objective not in OBJECTIVES:
-            allowed = ", ".join(repr(name) for name in OBJECTIVES)
-            raise InvalidOptionError("objective", f"{self.objective!r} is not one of {allowed}")
-        if self.entropy_weighting not in ("length", "node"):
-            raise InvalidOptionError(
-                "entropy_weighting", f"{self.entropy_weighting!r} is not one of 'length', 'node'"
-            )
+        check_choice("completion", self.completion, ("none", "x_star"))
+        check_choice("completion_blocked", self.completion_blocked, ("skip", "cut"))
+        check_choice("footprint_kind", self.footprint_kind, ("share", "variance"))
+        check_choice("objective", self.objective, OBJECTIVES)
+        check_choice("entropy_weighting", self.entropy_weighting, ("length", "node"))
 
 
 class InformativeRRTStar:

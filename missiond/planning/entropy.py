@@ -35,7 +35,7 @@ _BELIEF_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticErr
 _HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
 
 
-def _as_float_array(value: Any) -> NDArray[np.float64]:
+def as_float_array(value: Any) -> NDArray[np.float64]:
     """A numpy float64 array from a numpy array, a torch tensor (detached) or a sequence."""
     if hasattr(value, "detach"):
         value = value.detach().cpu().numpy()
@@ -44,7 +44,7 @@ def _as_float_array(value: Any) -> NDArray[np.float64]:
 
 def validated_variance(var: Any, n: int) -> NDArray[np.float64]:
     """`var` as a (n,) array with round-off negatives floored; NaN, inf or clearly negative raise."""
-    values = _as_float_array(var).reshape(-1)
+    values = as_float_array(var).reshape(-1)
     if values.size != n:
         raise PlanningError(f"belief returned {values.size} variances for {n} query points")
     if not np.all(np.isfinite(values)):
@@ -68,12 +68,17 @@ def variance_at(belief: Belief, xs: NDArray[np.float64], chunk: int = PREDICT_CH
     parts = []
     for lo in range(0, points.shape[0], chunk):
         batch = points[lo : lo + chunk]
-        try:
-            _, var = belief.predict(batch)
-        except _BELIEF_ERRORS as exc:
-            raise PlanningError(f"belief.predict failed on {batch.shape[0]} points: {exc}") from exc
+        _, var = guarded_predict(belief, batch)
         parts.append(validated_variance(var, batch.shape[0]))
     return np.concatenate(parts)
+
+
+def guarded_predict(belief: Belief, batch: NDArray[np.float64]) -> tuple[Any, Any]:
+    """`belief.predict(batch)` as it returns it; what a failing predict raises becomes a PlanningError."""
+    try:
+        return belief.predict(batch)
+    except _BELIEF_ERRORS as exc:
+        raise PlanningError(f"belief.predict failed on {batch.shape[0]} points: {exc}") from exc
 
 
 def learned_noise_var(belief: Belief) -> float | None:

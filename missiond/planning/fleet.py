@@ -54,7 +54,7 @@ from shapely.geometry import LineString, Point
 from shapely.geometry.base import BaseGeometry
 
 from missiond.options import InvalidOptionError, Options, option
-from missiond.planning.entropy import _as_float_array, learned_noise_var, resample_polyline
+from missiond.planning.entropy import as_float_array, learned_noise_var, resample_polyline
 from missiond.planning.errors import PlanningError
 from missiond.planning.protocol import Belief, PointLike
 from missiond.planning.route import Route
@@ -218,9 +218,9 @@ class RoutesToCome:
         """The map's mean; its variance combined with the routes' (a committee of two experts)."""
         points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
         mean, var = self.belief.predict(points)
-        var_map = np.maximum(_as_float_array(var).reshape(-1), 1e-300)
+        var_map = np.maximum(as_float_array(var).reshape(-1), 1e-300)
         precision = 1.0 / var_map + 1.0 / self.routes_variance(points) - 1.0 / self.prior_variance
-        return _as_float_array(mean).reshape(-1), 1.0 / np.maximum(precision, 1.0 / var_map)
+        return as_float_array(mean).reshape(-1), 1.0 / np.maximum(precision, 1.0 / var_map)
 
 
 PARTITION_CELLS = 4000
@@ -428,7 +428,7 @@ class OwnRegion:
         points = np.asarray(xs, dtype=np.float64).reshape(-1, 2)
         mean, var = self.belief.predict(points)
         share = np.where(self.partition.region_of(points) == self.region, 1.0, self.outside_share)
-        return _as_float_array(mean).reshape(-1), _as_float_array(var).reshape(-1) * share
+        return as_float_array(mean).reshape(-1), as_float_array(var).reshape(-1) * share
 
 
 class _WorkspacePlanner(Protocol):

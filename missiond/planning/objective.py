@@ -35,7 +35,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from missiond.planning.entropy import PREDICT_CHUNK, entropy_from_variance, validated_variance
+from missiond.planning.entropy import (
+    PREDICT_CHUNK,
+    as_float_array,
+    entropy_from_variance,
+    guarded_predict,
+    validated_variance,
+)
 from missiond.planning.errors import PlanningError
 from missiond.planning.protocol import Belief
 
@@ -44,7 +50,6 @@ ObjectiveName = Literal["entropy", "sd", "variance", "gradient"]
 
 OBJECTIVES: tuple[ObjectiveName, ...] = ("entropy", "sd", "variance", "gradient")
 
-_BELIEF_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticError)
 _FD_OFFSETS = np.array([(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])
 
 
@@ -53,13 +58,8 @@ def _predict(belief: Belief, points: NDArray[np.float64]) -> tuple[NDArray[np.fl
     means, variances = [], []
     for lo in range(0, points.shape[0], PREDICT_CHUNK):
         batch = points[lo : lo + PREDICT_CHUNK]
-        try:
-            mean, var = belief.predict(batch)
-        except _BELIEF_ERRORS as exc:
-            raise PlanningError(f"belief.predict failed on {batch.shape[0]} points: {exc}") from exc
-        if hasattr(mean, "detach"):
-            mean = mean.detach().cpu().numpy()
-        mean_arr = np.asarray(mean, dtype=np.float64).reshape(-1)
+        mean, var = guarded_predict(belief, batch)
+        mean_arr = as_float_array(mean).reshape(-1)
         if mean_arr.size != batch.shape[0] or not np.all(np.isfinite(mean_arr)):
             raise PlanningError(f"belief returned a broken mean for {batch.shape[0]} query points")
         means.append(mean_arr)

@@ -110,8 +110,6 @@ def run(args: argparse.Namespace) -> int:
     """Run what is missing of the grid, then write results.json, summary.md and the PNGs."""
     if args.fleet:
         return fleet_command.run(args)
-    from missiond.bench.runner import BenchJob, Outcome, run_grid
-
     try:
         planners = parse_names(args.planners, PLANNERS, "planners")
         mappers = parse_names(args.mappers, MAPPERS, "mappers")
@@ -125,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
     if trials < 1 or args.jobs < 1:
         print("missiond bench: --trials and --jobs must be >= 1", file=sys.stderr)
         return EXIT_USAGE
+    # the runner loads torch and the GP: a refused name above is answered without waiting for them
+    from missiond.bench.runner import BenchJob, Outcome, run_grid
+
     overrides = (*(QUICK_OVERRIDES if args.quick else ()), *args.overrides)
     cut = f"-b{fraction:g}" if fraction != 1.0 else ""
     out_dir = args.out or Path("runs") / f"bench-{args.config.stem}{cut}"

@@ -23,9 +23,10 @@ if TYPE_CHECKING:  # the CLI builds its parser without loading the mission's mod
     from numpy.typing import NDArray
 
     from missiond.config import MissionConfig
-    from missiond.replay.grid import ReplaySettings, Task
+    from missiond.replay.grid import Task
     from missiond.replay.log import MissionLog
     from missiond.replay.outputs import ReplayWorld
+    from missiond.replay.settings import ReplaySettings
 
 EXIT_USAGE = 2
 MAPPERS: tuple[ModelName, ...] = ("exact", "streaming", "svgp")
@@ -49,8 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay the mission in `args.source` as asked; the exit code."""
-    from missiond.replay.grid import check_overrides, parse_grid, settings_grid
+    # the settings are checked before the GP's modules load: a refusal is answered in a second
     from missiond.replay.log import ReplayError, read_log
+    from missiond.replay.settings import check_overrides, parse_grid, settings_grid
 
     try:
         log = read_log(args.source)

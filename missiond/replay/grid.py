@@ -2,30 +2,29 @@
 
     runs = settings_grid(fixed=["gp.steps_per_update=20"], grid=parse_grid(["gp.kernel=rbf,matern52"]))
 
-Each combination is relearned where `missiond.bench.cluster` puts it (here, a local Dask cluster, or a
-scheduler's workers: the task is a pure function of the mission log and the settings) and written here
-as it comes back: its files in `OUT/<run_id>/`, its row in `OUT/rows/<run_id>.json`. A second call
-skips the rows that are there, as the bench resumes. The table is `results.csv` and `results.json`.
+The settings are parsed and checked in `missiond.replay.settings`. Each combination is relearned where
+`missiond.bench.cluster` puts it (here, a local Dask cluster, or a scheduler's workers: the task is a
+pure function of the mission log and the settings) and written here as it comes back: its files in
+`OUT/<run_id>/`, its row in `OUT/rows/<run_id>.json`. A second call skips the rows that are there, as
+the bench resumes. The table is `results.csv` and `results.json`.
 """
 
 from __future__ import annotations
 
 import csv
-import itertools
 import json
 import math
-import re
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from missiond.replay.log import MissionLog, ReplayError
+from missiond.replay.log import MissionLog
 from missiond.replay.outputs import ReplayWorld, write_replay
 from missiond.replay.relearn import Relearned, relearn, replay_batches
+from missiond.replay.settings import ReplaySettings
 
 ROW_KEYS = (
     "rmse",
@@ -39,78 +38,6 @@ ROW_KEYS = (
     "cpu_s",
 )
 """The figures of a row, after its settings."""
-
-
-@dataclass(frozen=True)
-class ReplaySettings:
-    """One replay: every override (`--set`, `--mapper`, then this combination's), and the varied ones."""
-
-    overrides: tuple[str, ...] = ()
-    varied: tuple[tuple[str, str], ...] = ()
-    """(key, value text) of this combination's grid settings, in the grid's order."""
-
-    @property
-    def run_id(self) -> str:
-        """A file-name-safe id, unique in a grid (`own` for the mission's own settings)."""
-        if not self.varied:
-            return "own"
-        words = [f"{key.removeprefix('gp.')}-{value}" for key, value in self.varied]
-        return re.sub(r"[^A-Za-z0-9_.=-]+", "_", "_".join(words)).strip("_")
-
-
-def split_values(text: str) -> list[str]:
-    """`"rbf,matern52"` -> two values; commas inside `[...]` or quotes belong to a value (`[1, 500]`)."""
-    values, depth, quote, start = [], 0, "", 0
-    for i, char in enumerate(text):
-        if quote:
-            quote = "" if char == quote else quote
-        elif char in "\"'":
-            quote = char
-        elif char == "[":
-            depth += 1
-        elif char == "]":
-            depth -= 1
-        elif char == "," and depth == 0:
-            values.append(text[start:i].strip())
-            start = i + 1
-    values.append(text[start:].strip())
-    return [v for v in values if v]
-
-
-def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
-    """`["gp.kernel=rbf,matern52", ...]` -> [(key, values)]; ValueError naming `--grid` when malformed."""
-    grid: list[tuple[str, list[str]]] = []
-    for item in items:
-        key, sep, text = item.partition("=")
-        values = split_values(text)
-        if not sep or not key.strip() or not values:
-            raise ValueError(f"--grid: {item!r} is not KEY=V1,V2 (e.g. gp.kernel=rbf,matern52)")
-        if any(key.strip() == k for k, _ in grid):
-            raise ValueError(f"--grid: {key.strip()} is given twice")
-        grid.append((key.strip(), values))
-    return grid
-
-
-def settings_grid(fixed: Sequence[str], grid: Sequence[tuple[str, list[str]]]) -> list[ReplaySettings]:
-    """Every combination of `grid` (the first key varies slowest), each after the `fixed` overrides."""
-    keys = [key for key, _ in grid]
-    combos = itertools.product(*(values for _, values in grid))
-    return [
-        ReplaySettings(
-            (*fixed, *(f"{k}={v}" for k, v in zip(keys, combo, strict=True))),
-            tuple(zip(keys, combo, strict=True)),
-        )
-        for combo in combos
-    ]
-
-
-def check_overrides(log: MissionLog, settings: Sequence[ReplaySettings]) -> None:
-    """Refuse, before any learning, a key outside `[gp]` or a value the config does not take."""
-    for one in settings:
-        for item in one.overrides:
-            if not item.strip().startswith("gp."):
-                raise ReplayError(item, "replay relearns the map: only gp.* settings apply")
-        log.config(one.overrides)  # ConfigError naming the key
 
 
 Task = tuple[MissionLog, ReplaySettings, "NDArray[np.float64] | None"]

@@ -23,10 +23,10 @@ TIMING = {"gp_s", "planning_s", "compute_s", "eval_s", "wall_s", "cpu_s"}
 
 
 def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    """The quickest bench there is: --quick cut to 120 s, two methods (two runs, one per worker).
+    """The quickest bench there is: --quick cut to 60 s, two methods (two runs, one per worker).
 
-    The figures only have to be the same on both sides, not a good map: 120 s of mission is enough
-    for several GP updates and replans, at 40 % of the quick preset's cost (the suite's budget)."""
+    The figures only have to be the same on both sides, not a good map: 60 s of mission is enough
+    for several GP updates and replans, at a fifth of the quick preset's cost (the suite's budget)."""
     args = [
         sys.executable,
         "-m",
@@ -35,9 +35,9 @@ def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
         str(CONFIG),
         "--quick",
         "--set",
-        "mission.duration_s=120.0",
+        "mission.duration_s=60.0",
         "--set",
-        "mission.budget_m=120.0",
+        "mission.budget_m=60.0",
         "--planners",
         "lawnmower,random",
     ]

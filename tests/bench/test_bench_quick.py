@@ -117,11 +117,13 @@ def test_bad_names_exit_2_with_one_line(tmp_path: Path) -> None:
 
 def test_half_budget_runs_are_their_own(tmp_path: Path) -> None:
     """--budget-fraction 0.5 flies half the mission under its own run id, and the summary shows it."""
-    done = bench(tmp_path / "half", "--planners", "lawnmower", "--budget-fraction", "0.5")
+    # a 120 s quick mission (the suite's budget): the cut applies to whatever mission the options give
+    short = ("--set", "mission.duration_s=120.0", "--set", "mission.budget_m=120.0")
+    done = bench(tmp_path / "half", *short, "--planners", "lawnmower", "--budget-fraction", "0.5")
     assert done.returncode == 0, done.stderr[-3000:]
     (run,) = json.loads((tmp_path / "half" / "results.json").read_text())["runs"]
     assert run["run_id"] == "lawnmower-streaming-s0-b0.5"
     assert run["budget_fraction"] == 0.5
-    assert run["curve"]["t_s"][-1] == pytest.approx(0.5 * QUICK_S)
-    assert 0.5 * 0.5 * QUICK_S < run["path_length_m"] <= 0.5 * QUICK_S + 1.0
-    assert "mission.duration_s=150.0" in (tmp_path / "half" / "summary.md").read_text()
+    assert run["curve"]["t_s"][-1] == pytest.approx(60.0)
+    assert 0.5 * 60.0 < run["path_length_m"] <= 60.0 + 1.0
+    assert "mission.duration_s=60.0" in (tmp_path / "half" / "summary.md").read_text()

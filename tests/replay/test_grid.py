@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from missiond.mission.samples import Sample
-from missiond.replay.grid import ReplaySettings, parse_grid, settings_grid, split_values
 from missiond.replay.relearn import rebatch
+from missiond.replay.settings import ReplaySettings, parse_grid, settings_grid, split_values
 
 
 def test_values_split_on_commas_outside_brackets_and_quotes() -> None:

@@ -163,8 +163,18 @@ def test_mapper_exact_gives_the_exact_gp_on_the_samples(mission: Path, tmp_path:
     assert json.loads((out / "status.json").read_text())["samples_used"] == len(y)
 
 
+@pytest.fixture(scope="module")
+def by_steps(mission: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A replay with other settings than the mission's (learning capped by its steps only), for the
+    tests below that replay the same way again (one replay fewer in the suite)."""
+    out = tmp_path_factory.mktemp("replay") / "by-steps"
+    done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out
+
+
 def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
-    mission: Path, tmp_path: Path
+    by_steps: Path, tmp_path: Path
 ) -> None:
     """The replay's mission.mcap has every learned sample and one /map and /posterior per update, and a
     replay of that file gives the same batches and the same model bytes as the state dir's replay.
@@ -173,9 +183,7 @@ def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
     evaluations where the wall cap cut a run), so both replays learn by their steps alone."""
     from missiond.recording import iter_recorded
 
-    first, again = tmp_path / "first", tmp_path / "again"
-    done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(first))
-    assert done.returncode == 0, done.stderr[-3000:]
+    first, again = by_steps, tmp_path / "again"
     report = json.loads((first / "replay.json").read_text())
     topics = [m.topic for m in iter_recorded(first / "mission.mcap")]
     assert topics.count("/samples") == report["samples_used"]
@@ -186,15 +194,15 @@ def test_a_replays_recording_has_its_maps_and_replays_to_the_same_model(
     assert (again / "gp-state.bin").read_bytes() == (first / "gp-state.bin").read_bytes()
 
 
-def test_a_replay_that_learns_repeats_to_the_bit(mission: Path, tmp_path: Path) -> None:
+def test_a_replay_that_learns_repeats_to_the_bit(mission: Path, by_steps: Path, tmp_path: Path) -> None:
     """With other settings (learning capped by its steps only: the mission's counts are not applied),
     two replays give the same model bytes and RMSE: a replay's figures do not depend on the load."""
-    outs = [tmp_path / name for name in ("first", "second")]
-    for out in outs:
-        done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(out))
-        assert done.returncode == 0, done.stderr[-3000:]
-    first, second = ((out / "gp-state.bin").read_bytes() for out in outs)
-    assert first == second
+    second = tmp_path / "second"
+    done = replay(str(mission), "--set", "gp.steps_per_update=40", "--out", str(second))
+    assert done.returncode == 0, done.stderr[-3000:]
+    outs = [by_steps, second]
+    first_bytes, second_bytes = ((out / "gp-state.bin").read_bytes() for out in outs)
+    assert first_bytes == second_bytes
     reports = [json.loads((out / "replay.json").read_text()) for out in outs]
     assert reports[0]["learning_steps"] == reports[1]["learning_steps"] > 0
     assert reports[0]["learning_replayed"]["capped_at_recorded_evaluations"] == 0

@@ -23,7 +23,7 @@ TIMING = {"gp_s", "planning_s", "compute_s", "eval_s", "wall_s", "cpu_s"}
 
 
 def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    """The quickest bench there is: --quick cut to 60 s, two methods (two runs, one per worker).
+    """The quickest bench there is: --quick cut to 60 s, ours and the lawnmower (a run per worker).
 
     The figures only have to be the same on both sides, not a good map: 60 s of mission is enough
     for several GP updates and replans, at a fifth of the quick preset's cost (the suite's budget)."""
@@ -39,7 +39,7 @@ def bench(out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
         "--set",
         "mission.budget_m=60.0",
         "--planners",
-        "lawnmower,random",
+        "rrtstar,lawnmower",
     ]
     return subprocess.run(
         [*args, "--out", str(out), "--no-progress", *extra],
@@ -85,7 +85,7 @@ def test_a_scheduler_gives_the_results_of_jobs_2_and_resumes(scheduler: str, tmp
     assert "2 run(s) done, 0 kept, 0 failed" in remote.stdout
     ours, theirs = (json.loads((tmp_path / d / "results.json").read_text()) for d in ("remote", "local"))
     assert [r["run_id"] for r in ours["runs"]] == [r["run_id"] for r in theirs["runs"]]
-    assert [r["run_id"] for r in ours["runs"]] == ["lawnmower-streaming-s0", "random-streaming-s0"]
+    assert [r["run_id"] for r in ours["runs"]] == ["lawnmower-streaming-s0", "rrtstar-e0.1-streaming-s0"]
     for mine, other in zip(ours["runs"], theirs["runs"], strict=True):
         assert _without_timing(mine) == _without_timing(other), mine["run_id"]
     assert {k: v for k, v in ours.items() if k != "runs"} == {k: v for k, v in theirs.items() if k != "runs"}

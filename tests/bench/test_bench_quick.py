@@ -1,6 +1,6 @@
 """`missiond bench --quick` as CI runs it: whole lockstep missions through the SITL, the MAVLink link,
-the path follower, the GP and the planners; the outputs' structure, falling error, resuming, and the
-same seed giving the same numbers in another process."""
+the path follower, the GP and the planners; the outputs' structure, falling error, resuming (a run's
+figures in another process: test_bench_dask)."""
 
 from __future__ import annotations
 
@@ -90,19 +90,18 @@ def test_quick_error_falls(quick: tuple[Path, dict[str, Any]]) -> None:
         assert run["rmse"] == rmse[-1]
 
 
-def test_quick_resumes_and_repeats_to_the_bit(quick: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
-    """A second call keeps the finished runs; a fresh run of the same seeds in another process matches."""
+def test_quick_resumes_keeping_the_finished_runs(quick: tuple[Path, dict[str, Any]]) -> None:
+    """A second call keeps the finished runs and leaves their records as they were.
+
+    That a run's figures are the same in another process is test_bench_dask's subject (ours and the
+    lawnmower on two local workers against a scheduler's)."""
     out, results = quick
     again = bench(out)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "0 run(s) done, 4 kept" in again.stdout
-    fresh = bench(tmp_path / "fresh", "--planners", "rrtstar")  # ours, and the quickest of the four
-    assert fresh.returncode == 0, fresh.stderr[-3000:]
-    before = {r["run_id"]: r for r in results["runs"]}
-    for run in json.loads((tmp_path / "fresh" / "results.json").read_text())["runs"]:
-        old = before[run["run_id"]]
-        for key in ("rmse", "mean_entropy", "path_length_m", "samples", "inducing_points", "track", "curve"):
-            assert run[key] == old[key], key
+    kept = json.loads((out / "results.json").read_text())["runs"]
+    assert [r["run_id"] for r in kept] == [r["run_id"] for r in results["runs"]]
+    assert [r["rmse"] for r in kept] == [r["rmse"] for r in results["runs"]]
 
 
 def test_bad_names_exit_2_with_one_line(tmp_path: Path) -> None:

@@ -162,6 +162,17 @@ def run(args: argparse.Namespace) -> int:
     return 1 if outcome.failed else 0
 
 
+def _track_constants(world: Any, record: dict[str, Any]) -> list[float] | None:
+    """Per checkpoint, the RMSE of the constant at the track's mean so far (None: a record without track)."""
+    import numpy as np
+
+    if "track" not in record:
+        return None
+    track = np.asarray(record["track"], dtype=np.float64).reshape(-1, 2)
+    constants: list[float] = world.evaluator.constants_along_track(world.field, track, record["curve"]["t_s"])
+    return constants
+
+
 def cut_short(config: MissionConfig, fraction: float) -> tuple[str, str]:
     """The overrides that give every mission `fraction` of `config`'s budget and mission time."""
     mission = config.mission
@@ -191,9 +202,12 @@ def write_outputs(
     from missiond.bench.report import annotate, summary
     from missiond.bench.runner import collect, world_of, write_results
 
-    field_sd = float(world_of(job).evaluator.truth.std())
+    world = world_of(job)
+    field_sd = float(world.evaluator.truth.std())
     records = [
-        annotate(r, field_sd) for r in collect(out_dir) if r.get("budget_fraction", 1.0) == budget_fraction
+        annotate(r, field_sd, _track_constants(world, r))
+        for r in collect(out_dir)
+        if r.get("budget_fraction", 1.0) == budget_fraction
     ]
     write_results(out_dir, job, records)
     title = f"missiond bench {Path(job.config_path).name}" + (

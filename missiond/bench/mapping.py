@@ -176,6 +176,25 @@ class Evaluator:
         entropy = 0.5 * np.log(2.0 * math.pi * math.e * np.maximum(var, 1e-300))
         return Score(rmse, float(np.mean(entropy)))
 
+    def constant_rmse(self, value: float) -> float:
+        """The RMSE of a map that says `value` everywhere: sqrt(sd^2 + (field's mean - value)^2)."""
+        return float(np.sqrt(np.mean((self.truth - value) ** 2)))
+
+    def constants_along_track(self, field_: ScalarField, track: FloatArray, t_s: list[float]) -> list[float]:
+        """At each checkpoint t, the RMSE of the constant at the field's mean along the track flown by t.
+
+        One fix a second, fix i at i s: the samples' mean without their noise. A map that knows nothing
+        but what the boat measured says that constant everywhere. NaN before the first fix.
+        """
+        values = np.asarray(field_.sample(track), dtype=np.float64) if track.size else np.empty(0)
+        finite = np.isfinite(values)
+        out = []
+        for t in t_s:
+            flown = math.floor(t) + 1
+            seen = values[:flown][finite[:flown]]
+            out.append(self.constant_rmse(float(seen.mean())) if seen.size else math.nan)
+        return out
+
     def as_grid(self, values: FloatArray) -> NDArray[np.float32]:
         """Values on the water cells as a full grid (NaN elsewhere), rows south to north."""
         grid = np.full(self.water.shape, np.nan, dtype=np.float32)

@@ -83,16 +83,31 @@ def anytime_rmse(t_s: Sequence[float], rmse: Sequence[float]) -> float:
     return float(np.sum(0.5 * (r[1:] + r[:-1]) * np.diff(t)) / span)
 
 
-def annotate(record: Record, field_sd: float) -> Record:
-    """`record` with its anytime RMSE, the field's sd and, per checkpoint, whether the map beat it."""
+def annotate(record: Record, field_sd: float, constant_rmse: Sequence[float] | None = None) -> Record:
+    """`record` with its anytime RMSE, the field's sd and, per checkpoint, whether the map beat it.
+
+    With `constant_rmse` (per checkpoint, the constant at the track's mean so far): whether it beat that.
+    """
     curve = dict(record["curve"])
-    below = [bool(math.isfinite(v) and v < field_sd) for v in map(float, curve["rmse"])]
+    rmse = [float(v) for v in curve["rmse"]]
+    below = [bool(math.isfinite(v) and v < field_sd) for v in rmse]
     curve["below_field_sd"] = below
+    extra: Record = {}
+    if constant_rmse is not None:
+        # a checkpoint before the first fix has no constant to beat: it is not counted against the map
+        beat = [
+            bool(not math.isfinite(c) or (math.isfinite(v) and v < c))
+            for v, c in zip(rmse, constant_rmse, strict=True)
+        ]
+        curve["constant_rmse"] = [float(c) for c in constant_rmse]
+        curve["below_track_constant"] = beat
+        extra["checkpoints_not_below_track_constant"] = beat.count(False)
     return {
         **record,
         "anytime_rmse": anytime_rmse(curve["t_s"], curve["rmse"]),
         "field_sd": field_sd,
         "checkpoints_not_below_field_sd": below.count(False),
+        **extra,
         "curve": curve,
     }
 
@@ -336,10 +351,28 @@ def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> s
         counts.append((label(method), flags.count(False), len(flags), len(runs)))
     verdict = "PASS" if all(bad == 0 for _, bad, _, _ in counts) else "MISS"
     said = ", ".join(f"{name} {bad} of {n} (in {runs} run(s))" for name, bad, n, runs in counts)
-    return (
+    line = (
         f"- {verdict}  checkpoints whose RMSE is not below the field's sd ({sd:.3f}) over the scored cells: "
         f"{said} (goal: none, a map never worse than a constant)"
     )
+    return "\n".join([line, *_never_worse_than_its_own_constant(groups, ours)])
+
+
+def _never_worse_than_its_own_constant(groups: dict[str, list[Record]], ours: str) -> list[str]:
+    """The line for the constant a map can know: the mean of the field along its own track so far."""
+    counts = []
+    for method in (ours, LAWNMOWER):
+        runs = groups.get(method, [])
+        flags = [b for r in runs for b in r["curve"].get("below_track_constant", [])]
+        if not flags:
+            return []  # records annotated before this figure existed: rerun with --report-only
+        counts.append((label(method), flags.count(False), len(flags)))
+    verdict = "PASS" if all(bad == 0 for _, bad, _ in counts) else "MISS"
+    said = ", ".join(f"{name} {bad} of {n}" for name, bad, n in counts)
+    return [
+        f"- {verdict}  checkpoints whose RMSE is not below the constant at the mean of the field along the "
+        f"track flown so far: {said} (goal: none, a map never worse than what its samples' mean alone says)"
+    ]
 
 
 def summary(records: Sequence[Record], title: str, reduction: str, wall_s: float | None) -> str:

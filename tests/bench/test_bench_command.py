@@ -9,6 +9,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from missiond import cli
@@ -85,6 +86,40 @@ def test_annotate_flags_each_checkpoint_against_the_field_sd() -> None:
     assert record["curve"]["below_field_sd"] == [False, True, False, True]
     assert record["checkpoints_not_below_field_sd"] == 2
     assert record["anytime_rmse"] == pytest.approx(anytime_rmse(record["curve"]["t_s"], [1.4, 0.9, 1.0, 0.5]))
+
+
+def test_annotate_flags_each_checkpoint_against_the_constant_of_its_own_track() -> None:
+    """Given each checkpoint's constant (at the track's mean so far), a map not below it is counted; a
+    checkpoint with no constant yet (NaN: no fix) is not held against the map."""
+    base = {"curve": {"t_s": [0.0, 20.0, 40.0, 60.0], "rmse": [3.0, 2.0, 2.5, 1.0]}}
+    record = annotate(base, 2.2, [math.nan, 2.1, 2.4, 2.0])
+    assert record["curve"]["below_track_constant"] == [True, True, False, True]
+    assert record["checkpoints_not_below_track_constant"] == 1
+    assert record["curve"]["below_field_sd"] == [False, True, False, True]
+    assert "below_track_constant" not in annotate(base, 2.2)["curve"]
+
+
+def test_the_constant_along_a_track_is_the_fields_mean_over_the_fixes_flown_by_each_checkpoint() -> None:
+    """A field z = x on a 0-100 m square: a track at x = 10 m for 5 s, then x = 90 m; the constant at
+    t = 4 s is 10 and at t = 9 s is 50, each scored as a flat map against the truth."""
+    from missiond.bench.mapping import Evaluator
+    from missiond.planning import Workspace
+
+    class Ramp:
+        bounds_m = (0.0, 0.0, 100.0, 100.0)
+
+        def sample(self, xy: Any) -> Any:
+            return xy[:, 0].astype(float)
+
+    field_ = Ramp()
+    evaluator = Evaluator(field_, Workspace((0.0, 0.0, 100.0, 100.0), []), cells=20)
+    track = [[10.0, 50.0]] * 5 + [[90.0, 50.0]] * 5
+    got = evaluator.constants_along_track(field_, np.asarray(track), [4.0, 9.0, 9.5])
+    assert got[0] == pytest.approx(evaluator.constant_rmse(10.0))
+    assert got[1] == pytest.approx(evaluator.constant_rmse(50.0)) == got[2]
+    truth = evaluator.truth
+    assert evaluator.constant_rmse(50.0) == pytest.approx(float(np.sqrt(np.mean((truth - 50.0) ** 2))))
+    assert got[0] > got[1]  # 10 m is further from the field's mean (50 m) than 50 m is
 
 
 def test_ours_over_the_lawnmower_is_a_ratio_per_seed_with_its_spread() -> None:

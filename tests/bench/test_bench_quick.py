@@ -24,7 +24,7 @@ RUN_KEYS = {
     "planner", "mapper", "epsilon", "seed", "rmse", "mean_entropy", "path_length_m", "samples",
     "inducing_points", "gp_s", "planning_s", "compute_s", "wall_s", "missed_replan_deadlines",
     "stopped_s", "curve", "track", "update_times", "anytime_rmse", "field_sd",
-    "checkpoints_not_below_field_sd", "budget_fraction",
+    "checkpoints_not_below_field_sd", "budget_fraction", "checkpoints_not_below_track_constant",
 }  # fmt: skip
 
 
@@ -64,6 +64,8 @@ def test_quick_writes_every_output(quick: tuple[Path, dict[str, Any]]) -> None:
         below = [r < run["field_sd"] for r in run["curve"]["rmse"]]
         assert run["curve"]["below_field_sd"] == below
         assert run["checkpoints_not_below_field_sd"] == below.count(False)
+        beat = [r < c for r, c in zip(run["curve"]["rmse"], run["curve"]["constant_rmse"], strict=True)]
+        assert run["curve"]["below_track_constant"] == beat
         assert min(run["curve"]["rmse"]) <= run["anytime_rmse"] <= max(run["curve"]["rmse"])
     stop_and_go = next(r for r in runs if r["planner"] == "rigtree")
     assert stop_and_go["stops"] > 1
@@ -74,7 +76,8 @@ def test_quick_writes_every_output(quick: tuple[Path, dict[str, Any]]) -> None:
     summary = (out / "summary.md").read_text()
     for text in ("## Table 1 layout", "## Table 2 layout", "Our method (ε = 0.1)", "RIG-tree Re.h (SSGP)",
                  "0.18 ± 0.04", "## Goals", "## Ours / lawnmower, per seed", "anytime RMSE",
-                 "(goal: ours <= 0.8x the lawnmower)", "not below the field's sd"):  # fmt: skip
+                 "(goal: ours <= 0.8x the lawnmower)", "not below the field's sd",
+                 "not below the constant at the mean of the field along the track"):  # fmt: skip
         assert text in summary
     for png in ("rmse_entropy", "maps", "gp_update_time", "compute_time"):
         assert (out / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -170,11 +170,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     from missiond.mission.preflight import preflight
 
     preflight(config)  # before the mission's imports: a bad config costs no torch, zenoh or child process
+    from missiond.mission.store import StateDirError, check_state_dir
+
+    try:
+        check_state_dir(Path(config.mission.state_dir), resume=args.resume)  # and so does a refused state dir
+    except StateDirError as exc:
+        print(f"missiond: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     from missiond.launcher import limit_heap_growth
 
     limit_heap_growth()  # before the first large block: freed memory goes back (see the function)
     from missiond.mission import run_mission
-    from missiond.mission.store import StateDirError
 
     try:
         exit_code: int = asyncio.run(run_mission(config, resume=args.resume))

@@ -23,6 +23,7 @@ The class is synchronous and thread-safe (one connection behind a lock); the dae
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sqlite3
@@ -110,6 +111,40 @@ class Resumed:
     rejected: dict[str, int]
 
 
+def start_refusal(state_dir: Path, *, resume: bool, existing: bool, state: str | None) -> str | None:
+    """Why a run cannot start on this state dir, or None.
+
+    Refused: an unfinished mission without `resume`, or `resume` with no mission there.
+    """
+    if state == "running" and not resume:
+        return (
+            f"state dir {state_dir} holds an unfinished mission: continue it with --resume "
+            "or choose another --state-dir"
+        )
+    if resume and not existing:
+        return f"state dir {state_dir} holds no mission to --resume"
+    return None
+
+
+def check_state_dir(state_dir: Path, *, resume: bool) -> None:
+    """`MissionStore.open`'s refusals, read-only, before the mission's modules load; raises `StateDirError`.
+
+    The CLI's first check: a refused start costs no torch, zenoh or child process.
+    """
+    path = state_dir / DATABASE
+    state = None
+    if path.exists():
+        try:
+            with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+                row = db.execute("SELECT value FROM meta WHERE key = 'state'").fetchone()
+        except sqlite3.Error:
+            return  # not readable here: `MissionStore.open` says why, with the whole context
+        state = None if row is None else str(row[0])
+    refused = start_refusal(state_dir, resume=resume, existing=path.exists(), state=state)
+    if refused:
+        raise StateDirError(refused)
+
+
 class MissionStore:
     """`MissionStore.open(state_dir, resume=...)`: the database of one mission."""
 
@@ -170,22 +205,20 @@ class MissionStore:
         except sqlite3.Error as exc:
             raise StateDirError(f"state dir {state_dir}: {path.name} is not usable: {exc}") from exc
         state = store.get_meta("state") if existing else None
-        if state == "running" and not resume:
+        refused = start_refusal(state_dir, resume=resume, existing=existing, state=state)
+        if refused and existing:
             store.close()
-            raise StateDirError(
-                f"state dir {state_dir} holds an unfinished mission: continue it with --resume "
-                "or choose another --state-dir"
-            )
+            raise StateDirError(refused)
         if existing and not resume:
             store.close()
             path.rename(state_dir / f"mission-{int(time.time())}.sqlite")
             for suffix in ("-wal", "-shm"):
                 (state_dir / (DATABASE + suffix)).unlink(missing_ok=True)
             store = cls(path, vehicle_id)
-        if resume and not existing:
+        if refused:  # --resume with nothing there: the database just created goes again
             store.close()
             path.unlink(missing_ok=True)
-            raise StateDirError(f"state dir {state_dir} holds no mission to --resume")
+            raise StateDirError(refused)
         return store
 
     def close(self) -> None:

@@ -7,13 +7,14 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from missiond.config import MissionConfig
 from missiond.gp import StreamingSGP, StreamingSGPOptions
 from missiond.mission.resume import ResumePoint, close_record, open_record
 from missiond.mission.samples import Sample, SampleLedger, Validator
 from missiond.mission.status import MissionStatus
-from missiond.mission.store import MissionStore
+from missiond.mission.store import DATABASE, MissionStore, StateDirError, check_state_dir
 from missiond.vehicle.options import GcsOptions
 
 KEY = "cd" * 32
@@ -128,3 +129,32 @@ def test_the_store_keeps_each_updates_learning_runs_and_resumes_an_old_database(
     resumed.checkpoint(2, [3, 4], 4, state, [LearningRun(5, "max_steps")])
     assert resumed.learning() == {2: (LearningRun(5, "max_steps"),)}
     resumed.close()
+
+
+def test_the_clis_state_dir_check_refuses_as_open_does_and_changes_nothing(tmp_path: Path) -> None:
+    """`check_state_dir` (run before the mission's modules load) refuses what `MissionStore.open` refuses,
+    with the same words, reads only: an unfinished mission without --resume keeps its database, and
+    --resume on an empty directory creates none. A finished mission and a fresh one may start."""
+    empty = tmp_path / "empty"
+    with pytest.raises(StateDirError, match="holds no mission to --resume"):
+        check_state_dir(empty, resume=True)
+    assert not (empty / DATABASE).exists()
+    check_state_dir(empty, resume=False)
+
+    unfinished = tmp_path / "unfinished"
+    store = MissionStore.open(unfinished, resume=False)
+    store.set_meta(state="running")
+    store.close()
+    before = (unfinished / DATABASE).read_bytes()
+    with pytest.raises(StateDirError, match="unfinished mission") as checked:
+        check_state_dir(unfinished, resume=False)
+    with pytest.raises(StateDirError) as opened:
+        MissionStore.open(unfinished, resume=False)
+    assert str(checked.value) == str(opened.value)
+    assert (unfinished / DATABASE).read_bytes() == before
+    check_state_dir(unfinished, resume=True)
+
+    store = MissionStore.open(unfinished, resume=True)
+    store.set_meta(state="done")
+    store.close()
+    check_state_dir(unfinished, resume=False)  # a new mission there: open() files the old one away

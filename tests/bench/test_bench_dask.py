@@ -1,5 +1,6 @@
 """`missiond bench --scheduler`: the grid on a Dask scheduler started here (two worker processes on
-loopback) gives the same results.json as `--jobs 2` (a local cluster), and resumes as the local run does."""
+loopback) gives the same results.json as the runs flown in the bench's own process, and resumes as a local
+run does. (The local cluster of `--jobs 2` is test_bench_quick's fixture.)"""
 
 from __future__ import annotations
 
@@ -75,10 +76,12 @@ def _without_timing(run: dict[str, Any]) -> dict[str, Any]:
     return kept
 
 
-def test_a_scheduler_gives_the_results_of_jobs_2_and_resumes(scheduler: str, tmp_path: Path) -> None:
-    """Every figure of every run but its seconds is the same on the scheduler's workers as on `--jobs 2`;
+def test_a_scheduler_gives_the_results_of_the_bench_process_and_resumes(
+    scheduler: str, tmp_path: Path
+) -> None:
+    """Every figure of every run but its seconds is the same on the scheduler's workers as in the bench;
     a second call against the scheduler keeps both runs."""
-    local = bench(tmp_path / "local", "--jobs", "2")
+    local = bench(tmp_path / "local", "--jobs", "1")  # no cluster: the runs in the bench's process
     assert local.returncode == 0, local.stderr[-3000:]
     remote = bench(tmp_path / "remote", "--scheduler", scheduler)
     assert remote.returncode == 0, remote.stderr[-3000:]

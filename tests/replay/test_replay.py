@@ -21,7 +21,7 @@ pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.timeout(1200)]
 
 MISSION = {
     "mission.duration_s": 60.0,
-    "clock.mode": "scaled:4",
+    "clock.mode": "scaled:8",
     # The mission learns its hyperparameters under a wall-clock cap so small that it cuts learning runs
     # (`max_seconds`) wherever the machine's load puts the cut; the mission records each run's
     # evaluations, and the replay stops those runs at the same evaluation: the checkpoint is exact.
@@ -32,7 +32,7 @@ MISSION = {
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A finished mission's state dir (the SITL boat on the synthetic field, ~20 wall s of mission)."""
+    """A finished mission's state dir (the SITL boat on the synthetic field, 60 s of mission at 8x)."""
     state = tmp_path_factory.mktemp("mission") / "state"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     done = subprocess.run(

@@ -11,6 +11,7 @@ import collections
 import contextlib
 import math
 import os
+import socket
 import time
 from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from missiond.sitl import SitlOptions, SitlServer, SitlSimulator, VesselOptions
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
+RECEIVE_BUFFER_BYTES = 4 << 20
 
 
 class GroundStation:
@@ -40,6 +42,11 @@ class GroundStation:
             source_component=GCS_COMPONENT_ID,
             dialect="ardupilotmega",
         )
+        # A SITL at 50x sends hundreds of datagrams a wall second. A gate run on a loaded machine missed a
+        # MISSION_ITEM_REACHED (the SITL acknowledges a command before it steps, so not an ordering): the
+        # likeliest cause is a starved test process overflowing the default 208 KiB buffer. 4 MiB holds
+        # many seconds of telemetry; the kernel caps it at net.core.rmem_max.
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         self.history: list[Any] = []
         self._pending: collections.deque[Any] = collections.deque()
 

@@ -114,8 +114,7 @@ async def test_auto_mode_by_set_mode_runs_the_mission(serve_sitl: ServeSitl) -> 
         assert await run.gcs.arm() == mav.MAV_RESULT_ACCEPTED
         assert await run.gcs.set_mode(RoverMode.AUTO) == mav.MAV_RESULT_ACCEPTED
         await run.gcs.wait_for("MISSION_ITEM_REACHED", timeout_s=30.0)
-        # The first one the SITL sent, wherever it fell: waiting for the COMMAND_ACK consumes what came
-        # before it (a loaded gate run at 50x saw seq 2 first: item 1's report ahead of the ACK, it seems).
+        # every report received, wherever it fell (waiting for an ACK consumes the messages before it)
         reached = [m.seq for m in run.gcs.history if m.get_type() == "MISSION_ITEM_REACHED"]
         assert reached[0] == 1, reached
 

@@ -200,13 +200,14 @@ class MissionStore:
             raise StateDirError(f"state dir {state_dir}: {exc.strerror or exc}") from exc
         path = state_dir / DATABASE
         existing = path.exists()
+        if not existing and (refused := start_refusal(state_dir, resume=resume, existing=False, state=None)):
+            raise StateDirError(refused)  # --resume with nothing there: no database is created
         try:
             store = cls(path, vehicle_id)
         except sqlite3.Error as exc:
             raise StateDirError(f"state dir {state_dir}: {path.name} is not usable: {exc}") from exc
         state = store.get_meta("state") if existing else None
-        refused = start_refusal(state_dir, resume=resume, existing=existing, state=state)
-        if refused and existing:
+        if refused := start_refusal(state_dir, resume=resume, existing=existing, state=state):
             store.close()
             raise StateDirError(refused)
         if existing and not resume:
@@ -215,10 +216,6 @@ class MissionStore:
             for suffix in ("-wal", "-shm"):
                 (state_dir / (DATABASE + suffix)).unlink(missing_ok=True)
             store = cls(path, vehicle_id)
-        if refused:  # --resume with nothing there: the database just created goes again
-            store.close()
-            path.unlink(missing_ok=True)
-            raise StateDirError(refused)
         return store
 
     def close(self) -> None:

@@ -11,7 +11,7 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from missiond.bench import fleet_command
 from missiond.bench.grid import (
@@ -26,6 +26,9 @@ from missiond.bench.grid import (
     parse_names,
 )
 from missiond.config import MissionConfig
+
+if TYPE_CHECKING:  # the episode loads torch: the CLI builds its parser without it
+    from missiond.bench.episode import World
 
 EXIT_USAGE = 2
 
@@ -162,15 +165,14 @@ def run(args: argparse.Namespace) -> int:
     return 1 if outcome.failed else 0
 
 
-def _track_constants(world: Any, record: dict[str, Any]) -> list[float] | None:
+def _track_constants(world: World, record: dict[str, Any]) -> list[float] | None:
     """Per checkpoint, the RMSE of the constant at the track's mean so far (None: a record without track)."""
     import numpy as np
 
     if "track" not in record:
         return None
     track = np.asarray(record["track"], dtype=np.float64).reshape(-1, 2)
-    constants: list[float] = world.evaluator.constants_along_track(world.field, track, record["curve"]["t_s"])
-    return constants
+    return world.evaluator.constants_along_track(world.field, track, record["curve"]["t_s"])
 
 
 def cut_short(config: MissionConfig, fraction: float) -> tuple[str, str]:

@@ -336,12 +336,16 @@ def against_lawnmower(groups: dict[str, list[Record]]) -> list[str]:
             f"- {verdict}  {label(default)} / lawnmower, {name} RMSE: {ratio} over {ratio.n} seed(s) "
             f"(goal: ours <= {RATIO_GOAL:g}x the lawnmower)"
         )
-    lines.append(never_worse_than_a_constant(groups, default))
+    lines.extend(never_worse_than_a_constant(groups, default))
     return lines
 
 
-def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> str:
-    """One line: the checkpoints whose RMSE is not below the field's sd, for ours and the lawnmower."""
+def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> list[str]:
+    """The goal lines of a map never worse than a constant, for ours and the lawnmower.
+
+    The checkpoints not below the field's sd; then, for records annotated with it, those not below the
+    constant of their own track.
+    """
     counts = []
     sd = math.nan
     for method in (ours, LAWNMOWER):
@@ -355,7 +359,7 @@ def never_worse_than_a_constant(groups: dict[str, list[Record]], ours: str) -> s
         f"- {verdict}  checkpoints whose RMSE is not below the field's sd ({sd:.3f}) over the scored cells: "
         f"{said} (goal: none, a map never worse than a constant)"
     )
-    return "\n".join([line, *_never_worse_than_its_own_constant(groups, ours)])
+    return [line, *_never_worse_than_its_own_constant(groups, ours)]
 
 
 def _never_worse_than_its_own_constant(groups: dict[str, list[Record]], ours: str) -> list[str]:
